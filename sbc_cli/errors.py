@@ -1,0 +1,59 @@
+"""One exception hierarchy for the whole library.
+
+Library code raises these; only ``cli.py`` turns them into a one-line message and an
+exit code. Messages are built here, in one place, so they read the same everywhere.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = [
+    "SbcError",
+    "InputError",
+    "MeshError",
+    "MapFormatError",
+    "BoundsError",
+    "LogError",
+    "OutputExistsError",
+]
+
+
+class SbcError(Exception):
+    """Base class of every error ``sbc`` reports to a user."""
+
+    exit_code = 1
+
+    def __init__(self, message: str, path: str | Path | None = None):
+        self.path = None if path is None else Path(path)
+        self.detail = message
+        super().__init__(f"{self.path}: {message}" if self.path is not None else message)
+
+
+class InputError(SbcError):
+    """A command-line option or argument value is not acceptable."""
+
+    exit_code = 2
+
+
+class MeshError(SbcError):
+    """A mesh or URDF file cannot be used as an obstacle."""
+
+
+class MapFormatError(SbcError):
+    """A file is not a valid, self-contained ``sbc-esdf`` map this version can read."""
+
+
+class BoundsError(InputError):
+    """Pose-error bounds (inflation) are negative, not finite or out of range."""
+
+
+class LogError(SbcError):
+    """A flight log cannot be read or written."""
+
+
+class OutputExistsError(SbcError):
+    """The output file exists and ``--force`` was not given."""
+
+    def __init__(self, path: str | Path):
+        super().__init__("already exists (pass --force to overwrite)", path)
