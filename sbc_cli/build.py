@@ -1,0 +1,116 @@
+"""``sbc build-map``: the exact ESDF of an obstacle on a grid, written as an ``sbc-esdf`` map."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import check_writable
+from .distance import esdf_on_grid
+from .errors import InputError
+from .grid import Grid, check_bounds, grid_from_bounds
+from .mapfile import MapWriter, sha256_file, write_xdmf
+from .mesh import Obstacle, load_mesh, square_gate, write_surface
+
+__all__ = ["SAMPLE_GATE", "GateSpec", "BuildResult", "obstacle_for", "build_map"]
+
+#: The bundled sample gate (the standard square gate, written by ``sbc build-map --gate square --mesh-out``).
+SAMPLE_GATE = Path(__file__).resolve().parent.parent / "samples" / "gate.stl"
+
+
+@dataclass(frozen=True)
+class GateSpec:
+    """The parametric square gate: outer edge, opening edge and depth (m)."""
+
+    outer_m: float = 2.1
+    inner_m: float = 1.5
+    depth_m: float = 0.15
+
+
+@dataclass(frozen=True)
+class BuildResult:
+    """What a build produced."""
+
+    path: Path
+    grid: Grid
+    distance_min_m: float
+    distance_max_m: float
+    source: str
+    notes: tuple[str, ...]
+    xdmf: Path | None
+
+
+def obstacle_for(mesh: str | Path | None, gate: GateSpec | None, package_path=None) -> tuple[Obstacle, str, str | None]:
+    """The obstacle to build from, its source label and the source file's SHA-256 (None for a parametric gate)."""
+    if mesh is not None and gate is not None:
+        raise InputError("give either a MESH file or --gate, not both")
+    if gate is not None:
+        obstacle = square_gate(gate.outer_m, gate.inner_m, gate.depth_m)
+        label = f"square gate outer={gate.outer_m} inner={gate.inner_m} depth={gate.depth_m}"
+        return obstacle, label, None
+    path = Path(mesh) if mesh is not None else SAMPLE_GATE
+    return load_mesh(path, package_path=package_path), path.name, sha256_file(path)
+
+
+def build_map(
+    out: str | Path,
+    mesh: str | Path | None = None,
+    gate: GateSpec | None = None,
+    resolution_m: float = 0.05,
+    padding_m: float = 1.0,
+    bounds_m=None,
+    package_path: str | Path | None = None,
+    force: bool = False,
+    xdmf: bool = False,
+    mesh_out: str | Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> BuildResult:
+    """Build the exact ESDF of ``mesh`` (or the parametric ``gate``, or the sample gate) and write it to ``out``.
+
+    The grid covers the mesh bounds plus ``padding_m`` on every side, or ``bounds_m``
+    (xmin, xmax, ymin, ymax, zmin, zmax) when given, with node spacing ``resolution_m``.
+    ``progress(done_nodes, total_nodes)`` is called after each slab. ``mesh_out``
+    also writes the obstacle surface that was used (after the union of a soup).
+    """
+    if not (np.isfinite(padding_m) and padding_m >= 0):
+        raise InputError(f"--padding-m must be a number >= 0, got {padding_m}")
+    obstacle, source, digest = obstacle_for(mesh, gate, package_path)
+    if bounds_m is not None:
+        box = check_bounds(bounds_m)
+    else:
+        box = obstacle.bounds_m + np.array([-padding_m, padding_m])
+    grid = grid_from_bounds(box.reshape(-1), resolution_m)
+    attrs = {
+        "source": source,
+        "source_sha256": digest,
+        "sign_method": "pseudonormal" if obstacle.closed else "winding_number",
+        "mesh_closed": bool(obstacle.closed),
+        "mesh_notes": list(obstacle.notes),
+        "build_resolution_m": float(resolution_m),
+        "build_padding_m": None if bounds_m is not None else float(padding_m),
+        "build_bounds_m": np.asarray(box, dtype=float).reshape(-1),
+        "build_gate": None if gate is None else {"outer_m": gate.outer_m, "inner_m": gate.inner_m, "depth_m": gate.depth_m},
+    }
+    if mesh_out is not None:
+        check_writable(mesh_out, force)
+    lo, hi = np.inf, -np.inf
+    done = 0
+    with MapWriter(out, grid, attrs, force=force) as writer:
+
+        def consume(sl: slice, d: np.ndarray, g: np.ndarray):
+            nonlocal lo, hi, done
+            writer.write_slab(sl, d, g)
+            lo, hi = min(lo, float(d.min())), max(hi, float(d.max()))
+            done += d.size
+            if progress is not None:
+                progress(done, grid.size)
+
+        esdf_on_grid(obstacle, grid, consume)
+        writer.set_obstacle(obstacle.vertices, obstacle.faces)
+    side = write_xdmf(out, grid, force=True) if xdmf else None
+    if mesh_out is not None:
+        write_surface(mesh_out, obstacle.vertices, obstacle.faces, force=force)
+    return BuildResult(Path(out), grid, lo, hi, source, obstacle.notes, side)

@@ -1,0 +1,186 @@
+"""The ``sbc`` command line: parses options and calls one library function per command.
+
+Library code raises :class:`sbc_cli.errors.SbcError`; this module alone turns it into a
+one-line message on stderr and a non-zero exit code (a traceback only with ``--debug``).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+import warnings
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+
+from .errors import InputError, SbcError
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Safety barrier certificates around deep control policies: distance maps, inflation, filtering, replay.",
+)
+console = Console()
+err_console = Console(stderr=True)
+_state = {"debug": False}
+
+
+def _floats(text: str | None, n: int | None, option: str) -> list[float] | None:
+    """Parse ``a,b,c`` into floats; raise InputError naming the option."""
+    if text is None:
+        return None
+    try:
+        values = [float(v) for v in text.replace(" ", "").split(",") if v != ""]
+    except ValueError:
+        raise InputError(f"{option} expects comma-separated numbers, got {text!r}") from None
+    if n is not None and len(values) != n:
+        raise InputError(f"{option} expects {n} comma-separated numbers, got {len(values)}")
+    return values
+
+
+def handled(fn):
+    """Run a command: SbcError -> one line on stderr and its exit code; warnings -> one line each."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                result = fn(*args, **kwargs)
+            except SbcError as exc:
+                _print_warnings(caught)
+                if _state["debug"]:
+                    raise
+                err_console.print(f"[bold red]error:[/] {exc}", markup=True, highlight=False, soft_wrap=True)
+                raise typer.Exit(exc.exit_code) from None
+            except KeyboardInterrupt:
+                if _state["debug"]:
+                    raise
+                err_console.print("[bold red]interrupted[/] (no partial output was left)", highlight=False)
+                raise typer.Exit(130) from None
+        _print_warnings(caught)
+        return result
+
+    return wrapper
+
+
+def _print_warnings(caught):
+    for w in caught:
+        if issubclass(w.category, (DeprecationWarning, PendingDeprecationWarning)):
+            continue
+        err_console.print(f"[yellow]warning:[/] {w.message}", highlight=False, soft_wrap=True)
+
+
+@app.callback()
+def _main(
+    debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks instead of one-line errors.")] = False,
+):
+    _state["debug"] = debug
+
+
+# ----------------------------------------------------------------------------- build-map
+
+
+@app.command("build-map")
+@handled
+def build_map_cmd(
+    mesh: Annotated[
+        Optional[Path], typer.Argument(help="Mesh (STL, OBJ, PLY, OFF, GLB/GLTF) or URDF; default: the sample gate.")
+    ] = None,
+    out: Annotated[Path, typer.Option("-o", "--out", help="Output map (.h5).")] = Path("maps/gate.h5"),
+    resolution_m: Annotated[float, typer.Option("--resolution-m", help="Grid spacing (m).")] = 0.05,
+    padding_m: Annotated[float, typer.Option("--padding-m", help="Margin around the mesh bounds (m).")] = 1.0,
+    bounds_m: Annotated[
+        Optional[str], typer.Option("--bounds-m", help="Explicit box xmin,xmax,ymin,ymax,zmin,zmax (m).")
+    ] = None,
+    gate: Annotated[Optional[str], typer.Option("--gate", help="Built-in parametric gate instead of a file: 'square'.")] = None,
+    outer_m: Annotated[float, typer.Option("--outer-m", help="Square gate: outer edge (m).")] = 2.1,
+    inner_m: Annotated[float, typer.Option("--inner-m", help="Square gate: opening edge (m).")] = 1.5,
+    depth_m: Annotated[float, typer.Option("--depth-m", help="Square gate: depth along x (m).")] = 0.15,
+    package_path: Annotated[
+        Optional[Path], typer.Option("--package-path", help="Folder that URDF package:// references resolve in.")
+    ] = None,
+    mesh_out: Annotated[
+        Optional[Path], typer.Option("--mesh-out", help="Also write the obstacle surface used (e.g. gate.stl).")
+    ] = None,
+    xdmf: Annotated[bool, typer.Option("--xdmf", help="Write a ParaView XDMF sidecar next to the map.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+):
+    """Build the exact signed distance map (ESDF) of a gate mesh, with its gradient."""
+    from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeRemainingColumn
+
+    from .build import GateSpec, build_map
+
+    spec = None
+    if gate is not None:
+        if gate != "square":
+            raise InputError(f"--gate must be 'square', got {gate!r}")
+        spec = GateSpec(outer_m, inner_m, depth_m)
+    bounds = _floats(bounds_m, 6, "--bounds-m")
+    with Progress(
+        TextColumn("building"), BarColumn(), TaskProgressColumn(), TimeRemainingColumn(),
+        console=err_console, transient=True, disable=as_json or not err_console.is_terminal,
+    ) as bar:  # fmt: skip
+        task = bar.add_task("build", total=None)
+        result = build_map(
+            out, mesh=mesh, gate=spec, resolution_m=resolution_m, padding_m=padding_m, bounds_m=bounds,
+            package_path=package_path, force=force, xdmf=xdmf, mesh_out=mesh_out,
+            progress=lambda done, total: bar.update(task, completed=done, total=total),
+        )  # fmt: skip
+    info = {
+        "map": str(result.path),
+        "source": result.source,
+        "shape": list(result.grid.shape),
+        "nodes": result.grid.size,
+        "distance_range_m": [result.distance_min_m, result.distance_max_m],
+        "notes": list(result.notes),
+        "xdmf": None if result.xdmf is None else str(result.xdmf),
+        "mesh_out": None if mesh_out is None else str(mesh_out),
+    }
+    if as_json:
+        print(json.dumps(info, indent=2))
+        return
+    g = result.grid
+    console.print(
+        f"wrote [bold]{result.path}[/]: {g.shape[0]}x{g.shape[1]}x{g.shape[2]} = {g.size:,} nodes at "
+        f"{g.resolution_m[0]:g} m, distance {result.distance_min_m:.3f} .. {result.distance_max_m:.3f} m "
+        f"({', '.join(result.notes)})",
+        highlight=False,
+    )
+    if result.xdmf is not None:
+        console.print(f"wrote [bold]{result.xdmf}[/] (open it in ParaView)", highlight=False)
+    if mesh_out is not None:
+        console.print(f"wrote [bold]{mesh_out}[/]", highlight=False)
+
+
+# ----------------------------------------------------------------------------- inspect
+
+
+@app.command("inspect")
+@handled
+def inspect_cmd(
+    path: Annotated[Path, typer.Argument(help="A map (.h5) or a flight log (.mcap).")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
+):
+    """Print a map's metadata, grid, distance range and provenance (or a log's topics)."""
+    from .inspect import inspect_path, render
+
+    info = inspect_path(path)
+    if as_json:
+        print(json.dumps(info, indent=2, default=str))
+    else:
+        render(info, console)
+
+
+def main():
+    """Console-script entry point."""
+    app(prog_name="sbc")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,293 @@
+"""Exact signed distance and its gradient from points to a triangle surface.
+
+``d(x) = s(x) min_t |x - c_t(x)|`` with ``c_t`` the closest point of triangle ``t``;
+``s = +1`` outside, ``-1`` inside. ``grad d = s (x - c) / |x - c|`` (unit, pointing away
+from the obstacle outside and towards its nearest surface point inside).
+
+How it is exact and fast (whole-array numpy, no loop over points):
+
+1. Points are binned into small cells, cells into coarse cells. For a cell of centre
+   ``m`` and radius ``r`` (half diagonal of its points' bounding box) and any point
+   ``x`` in it, ``|d_t(x) - d_t(m)| <= r`` for every triangle (distance is
+   1-Lipschitz). So a triangle with ``d_t(m) > min_t' d_t'(m) + 2 r`` can be the
+   closest triangle of no point in the cell, and is dropped. This culling is exact.
+2. The surviving (triangle, point) pairs get the exact point-to-triangle distance.
+3. Each point's winning triangle gets its exact closest point (Ericson's region
+   test) in float64. The sign comes from the angle-weighted pseudo-normal of the
+   closest feature (face, edge or vertex; Baerentzen and Aanaes 2005), which is exact
+   for a closed, outward-oriented surface, or, for an open surface, from the
+   generalised winding number (inside where it exceeds 1/2).
+
+Ties (points equidistant from several triangles, the medial axis) go to the triangle
+of lowest index; on the surface itself (``d = 0``) the gradient is the feature's unit
+pseudo-normal.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from .grid import Grid
+from .mesh import Obstacle
+
+__all__ = ["SurfaceQuery", "signed_distance", "esdf_on_grid", "winding_number"]
+
+# Cells of the culling hierarchy, in grid spacings (fine) and in fine cells (coarse).
+_FINE_NODES = 4
+_COARSE_CELLS = 4
+
+
+class SurfaceQuery:
+    """An obstacle surface prepared for distance queries.
+
+    Parameters
+    ----------
+    obstacle : Obstacle
+        Triangle surface; ``obstacle.closed`` selects the sign method.
+    """
+
+    def __init__(self, obstacle: Obstacle):
+        self.obstacle = obstacle
+        v = np.asarray(obstacle.vertices, dtype=np.float64)
+        f = np.asarray(obstacle.faces, dtype=np.int64)
+        a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+        cross = np.cross(b - a, c - a)
+        area2 = np.linalg.norm(cross, axis=1)
+        scale = max(1.0, float(np.abs(v).max()))
+        # A zero-area triangle is covered by its edges, which belong to its neighbours.
+        keep = area2 > 1e-14 * scale * scale
+        self.face_normals = np.zeros_like(cross)
+        self.face_normals[keep] = cross[keep] / area2[keep, None]
+        a, b, c, n = a[keep], b[keep], c[keep], self.face_normals[keep]
+        ab, ac = b - a, c - a
+        bx = np.linalg.norm(ab, axis=1)
+        e1 = ab / bx[:, None]
+        e2 = np.cross(n, e1)
+        # packed rows, see _distance_kernels: a | n | e1 | e2 | bx | cx | cy | face
+        self.tris = np.ascontiguousarray(
+            np.column_stack(
+                [a, n, e1, e2, bx, np.einsum("ij,ij->i", ac, e1), np.einsum("ij,ij->i", ac, e2), np.flatnonzero(keep)]
+            )
+        )
+        self.tri_face = np.flatnonzero(keep)
+        if obstacle.closed:
+            self._pseudo_normals(v, f)
+
+    # ------------------------------------------------------------------ sign helpers
+
+    def _pseudo_normals(self, v: np.ndarray, f: np.ndarray):
+        """Angle-weighted vertex normals and edge normals (sum of the two face normals)."""
+        fn = self.face_normals
+        corners = v[f]  # (F, 3, 3)
+        vn = np.zeros_like(v)
+        for k in range(3):
+            e_prev = corners[:, (k + 2) % 3] - corners[:, k]
+            e_next = corners[:, (k + 1) % 3] - corners[:, k]
+            cos = np.einsum("ij,ij->i", e_prev, e_next) / np.maximum(
+                np.linalg.norm(e_prev, axis=1) * np.linalg.norm(e_next, axis=1), 1e-300
+            )
+            angle = np.arccos(np.clip(cos, -1.0, 1.0))
+            np.add.at(vn, f[:, k], angle[:, None] * fn)
+        self.vertex_normals = vn
+        # edges k: (f[k], f[k+1]); local edge 0 = ab, 1 = bc, 2 = ca
+        pairs = np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2)
+        _, inverse = np.unique(np.sort(pairs, axis=1), axis=0, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        en = np.zeros((inverse.max() + 1, 3))
+        np.add.at(en, inverse, np.repeat(fn, 3, axis=0))
+        self.edge_normals = en
+        self.face_edges = inverse.reshape(-1, 3)
+
+    # ------------------------------------------------------------------ public
+
+    def signed_distance(self, points, gradient: bool = True, chunk: int = 1 << 20):
+        """Signed distance (and gradient) at ``points``.
+
+        Parameters
+        ----------
+        points : array_like, shape (..., 3)
+        gradient : bool
+            Also return the unit gradient.
+        chunk : int
+            Points per batch (bounds the memory).
+
+        Returns
+        -------
+        d : ndarray, shape (...)
+        grad : ndarray, shape (..., 3), only when ``gradient``
+        """
+        p = np.asarray(points, dtype=np.float64)
+        shape = p.shape[:-1]
+        p = p.reshape(-1, 3)
+        d = np.empty(len(p))
+        g = np.empty((len(p), 3)) if gradient else None
+        for start in range(0, len(p), chunk):
+            sl = slice(start, start + chunk)
+            d[sl], gg = self._batch(p[sl])
+            if gradient:
+                g[sl] = gg
+        d = d.reshape(shape)
+        return (d, g.reshape(*shape, 3)) if gradient else d
+
+    # ------------------------------------------------------------------ core
+
+    def _batch(self, p: np.ndarray, cell_m: float | None = None):
+        """Signed distance and gradient of the points ``p`` (n, 3), binned into cells here."""
+        n = len(p)
+        if n == 0:
+            return np.empty(0), np.empty((0, 3))
+        lo, hi = p.min(axis=0), p.max(axis=0)
+        if cell_m is None:
+            # about 64 points a cell for evenly spread points
+            vol = float(np.prod(np.maximum(hi - lo, 1e-9)))
+            cell_m = max((vol * 64.0 / n) ** (1 / 3), 1e-9)
+        cell = np.floor((p - lo) / cell_m).astype(np.int64)
+        dim = cell.max(axis=0) + 1
+        key = (cell[:, 0] * dim[1] + cell[:, 1]) * dim[2] + cell[:, 2]
+        order = np.argsort(key, kind="stable")
+        key = key[order]
+        ps = np.ascontiguousarray(p[order])
+        fstart = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+        fcount = np.diff(np.r_[fstart, n])
+        fcell = cell[order[fstart]]
+        d, g = self._cells(ps, fstart, fcount, fcell)
+        out_d = np.empty(n)
+        out_g = np.empty((n, 3))
+        out_d[order] = d
+        out_g[order] = g
+        return out_d, out_g
+
+    def _cells(self, ps, fstart, fcount, fcell):
+        """Distances of points ``ps`` (n, 3) grouped in fine cells (CSR ``fstart``, ``fcount``).
+
+        ``fcell`` (f, 3) are the fine cells' integer coordinates; coarse cells group
+        ``_COARSE_CELLS`` of them per axis.
+        """
+        from . import _distance_kernels as K
+
+        flo = np.minimum.reduceat(ps, fstart, axis=0)
+        fhi = np.maximum.reduceat(ps, fstart, axis=0)
+        coarse = fcell // _COARSE_CELLS
+        cdim = coarse.max(axis=0) + 1
+        ckey = (coarse[:, 0] * cdim[1] + coarse[:, 1]) * cdim[2] + coarse[:, 2]
+        ukey, fcoarse = np.unique(ckey, return_inverse=True)
+        nc = len(ukey)
+        clo = np.full((nc, 3), np.inf)
+        chi = np.full((nc, 3), -np.inf)
+        np.minimum.at(clo, fcoarse, flo)
+        np.maximum.at(chi, fcoarse, fhi)
+        # coarse level: every coarse cell against every triangle
+        dc = K.centre_distances((clo + chi) / 2, self.tris)
+        cr = np.linalg.norm(chi - clo, axis=1) / 2
+        keep = dc <= ((dc.min(axis=1) + 2 * cr) * (1 + K.CULL_EPS) + K.CULL_EPS)[:, None]
+        rows, cidx = np.nonzero(keep)  # row-major: candidates sorted by triangle in each cell
+        cptr = np.r_[0, np.cumsum(np.bincount(rows, minlength=nc))]
+        n = len(ps)
+        d = np.empty(n)
+        g = np.empty((n, 3))
+        closed = bool(self.obstacle.closed)
+        empty_i, empty_f = np.zeros((1, 3), np.int64), np.zeros((1, 3))
+        K.cell_distances(
+            ps, fstart, fcount, np.ascontiguousarray((flo + fhi) / 2), np.linalg.norm(fhi - flo, axis=1) / 2,
+            fcoarse.astype(np.int64), cptr, cidx.astype(np.int64), self.tris, closed,
+            self.obstacle.faces, self.face_normals,
+            self.vertex_normals if closed else empty_f, self.edge_normals if closed else empty_f,
+            self.face_edges if closed else empty_i, d, g,
+        )  # fmt: skip
+        if not closed:
+            sign = np.where(winding_number(ps, self.obstacle) > 0.5, -1.0, 1.0)
+            d *= sign
+            on = d == 0
+            g[~on] *= sign[~on, None]
+        return d, g
+
+
+def winding_number(points, obstacle: Obstacle) -> np.ndarray:
+    """Generalised winding number ``sum_t Omega_t(x) / (4 pi)`` (Jacobson et al. 2013), shape (n,).
+
+    ``Omega_t`` is the signed solid angle of triangle ``t`` (Van Oosterom and Strackee).
+    It is 1 inside and 0 outside a closed outward surface and degrades gracefully for
+    open ones.
+    """
+    from . import _distance_kernels as K
+
+    p = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+    return K.winding_numbers(p, np.ascontiguousarray(obstacle.vertices[obstacle.faces], dtype=np.float64))
+
+
+def signed_distance(points, obstacle: Obstacle, gradient: bool = True):
+    """Exact signed distance (and unit gradient) from ``points`` (..., 3) to ``obstacle``."""
+    return SurfaceQuery(obstacle).signed_distance(points, gradient=gradient)
+
+
+def esdf_on_grid(
+    obstacle: Obstacle,
+    grid: Grid,
+    consume: Callable[[slice, np.ndarray, np.ndarray], None] | None = None,
+    slab_nodes: int = 1 << 20,
+):
+    """Signed distance and gradient at every node of ``grid``, computed slab by slab along x.
+
+    Parameters
+    ----------
+    obstacle : Obstacle
+    grid : Grid
+    consume : callable, optional
+        ``consume(x_slice, distance (nx', ny, nz), gradient (nx', ny, nz, 3))`` gets each
+        slab as it is done (write it to disk, advance a progress bar). Without it the
+        whole arrays are returned.
+    slab_nodes : int
+        About how many nodes a slab holds (bounds the memory).
+
+    Returns
+    -------
+    (distance, gradient) float32 arrays of shapes (nx, ny, nz) and (nx, ny, nz, 3),
+    or None when ``consume`` is given.
+    """
+    query = SurfaceQuery(obstacle)
+    nx, ny, nz = grid.shape
+    B = _FINE_NODES
+    slab = max(B, (slab_nodes // (ny * nz)) // B * B)
+    full = None
+    if consume is None:
+        full = (np.empty(grid.shape, np.float32), np.empty((*grid.shape, 3), np.float32))
+    _, y, z = grid.axes()
+    ys, zs = _padded_axis(y, B), _padded_axis(z, B)
+    x_all = _padded_axis(grid.axis(0), B)
+    for x0 in range(0, nx, slab):
+        sl = slice(x0, min(nx, x0 + slab))
+        xs = x_all[x0 : x0 + -(-(sl.stop - x0) // B) * B]
+        ps, cells = _block_points(xs, ys, zs, B)
+        m = len(ps)
+        d, g = query._cells(ps, np.arange(0, m, B**3), np.full(m // B**3, B**3), cells)
+        shape = (len(xs) // B, len(ys) // B, len(zs) // B, B, B, B)
+        d = d.reshape(shape).transpose(0, 3, 1, 4, 2, 5).reshape(len(xs), len(ys), len(zs))
+        g = g.reshape(*shape, 3).transpose(0, 3, 1, 4, 2, 5, 6).reshape(len(xs), len(ys), len(zs), 3)
+        d = d[: sl.stop - x0, :ny, :nz].astype(np.float32)
+        g = g[: sl.stop - x0, :ny, :nz].astype(np.float32)
+        if consume is None:
+            full[0][sl], full[1][sl] = d, g
+        else:
+            consume(sl, d, g)
+    return full
+
+
+def _padded_axis(axis: np.ndarray, block: int) -> np.ndarray:
+    """Node coordinates extended by whole spacings to a multiple of ``block`` nodes."""
+    n = -(-len(axis) // block) * block
+    step = axis[1] - axis[0]
+    return np.r_[axis, axis[-1] + step * np.arange(1, n - len(axis) + 1)]
+
+
+def _block_points(xs, ys, zs, block: int):
+    """Points of the box ``xs x ys x zs`` ordered cell by cell (cells of block^3 nodes), and cell coordinates."""
+    B = block
+    bx, by, bz = len(xs) // B, len(ys) // B, len(zs) // B
+    X = np.broadcast_to(xs.reshape(bx, 1, 1, B, 1, 1), (bx, by, bz, B, B, B))
+    Y = np.broadcast_to(ys.reshape(1, by, 1, 1, B, 1), (bx, by, bz, B, B, B))
+    Z = np.broadcast_to(zs.reshape(1, 1, bz, 1, 1, B), (bx, by, bz, B, B, B))
+    ps = np.stack([X, Y, Z], axis=-1).reshape(-1, 3)
+    cells = np.stack(np.meshgrid(np.arange(bx), np.arange(by), np.arange(bz), indexing="ij"), axis=-1).reshape(-1, 3)
+    return ps, cells
