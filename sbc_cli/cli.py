@@ -158,6 +158,64 @@ def build_map_cmd(
         console.print(f"wrote [bold]{mesh_out}[/]", highlight=False)
 
 
+# ----------------------------------------------------------------------------- inflate
+
+
+@app.command("inflate")
+@handled
+def inflate_cmd(
+    map_path: Annotated[Path, typer.Argument(help="Input map (.h5) from build-map.")],
+    out: Annotated[Optional[Path], typer.Option("-o", "--out", help="Output map; default <name>-inflated.h5.")] = None,
+    translation_m: Annotated[
+        Optional[str], typer.Option("--translation-m", help="Box half-widths dx,dy,dz of the position error (m).")
+    ] = None,
+    yaw_deg: Annotated[float, typer.Option("--yaw-deg", help="Yaw error half-width (deg).")] = 0.0,
+    pitch_deg: Annotated[float, typer.Option("--pitch-deg", help="Pitch error half-width (deg).")] = 0.0,
+    roll_deg: Annotated[float, typer.Option("--roll-deg", help="Roll error half-width (deg).")] = 0.0,
+    spherical: Annotated[
+        Optional[str],
+        typer.Option("--spherical", help="Spherical estimate error r_m,theta_deg,phi_deg (range, azimuth, elevation)."),
+    ] = None,
+    range_m: Annotated[Optional[float], typer.Option("--range-m", help="Largest range the spherical error applies at (m).")] = None,
+    tolerance_m: Annotated[
+        Optional[float], typer.Option("--tolerance-m", help="Largest allowed under-estimate (m); default one grid spacing.")
+    ] = None,
+    mesh: Annotated[Optional[Path], typer.Option("--mesh", help="Gate mesh to inflate instead of the surface stored in the map.")] = None,
+    mesh_out: Annotated[Optional[Path], typer.Option("--mesh-out", help="Export the inflated gate surface (e.g. .stl).")] = None,
+    xdmf: Annotated[bool, typer.Option("--xdmf", help="Write a ParaView XDMF sidecar.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite existing outputs.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+):
+    """Inflate a map for gate-pose uncertainty: the worst-case distance over all poses within the bounds."""
+    from .inflation import PoseBounds, inflate_map
+
+    bounds = PoseBounds(
+        translation_m=tuple(_floats(translation_m, 3, "--translation-m") or (0.0, 0.0, 0.0)),
+        yaw_deg=yaw_deg, pitch_deg=pitch_deg, roll_deg=roll_deg,
+        spherical=None if spherical is None else tuple(_floats(spherical, 3, "--spherical")),
+        range_m=range_m,
+    )  # fmt: skip
+    r = inflate_map(map_path, bounds, out=out, mesh=mesh, tolerance_m=tolerance_m, force=force, mesh_out=mesh_out, xdmf=xdmf)
+    info = {
+        "map": str(r.path),
+        "error_bound_m": r.error_bound_m,
+        "rotation_samples": list(r.samples),
+        "distance_range_m": [r.distance_min_m, r.distance_max_m],
+        "mesh_out": None if r.mesh_out is None else str(r.mesh_out),
+    }
+    if as_json:
+        print(json.dumps(info, indent=2))
+        return
+    console.print(
+        f"wrote [bold]{r.path}[/]: worst-case distance {r.distance_min_m:.3f} .. {r.distance_max_m:.3f} m, "
+        f"conservative, at most {r.error_bound_m:.4f} m below the exact worst case "
+        f"(rotation samples roll/pitch/yaw {r.samples[0]}/{r.samples[1]}/{r.samples[2]})",
+        highlight=False,
+    )
+    if r.mesh_out is not None:
+        console.print(f"wrote [bold]{r.mesh_out}[/] (inflated gate surface)", highlight=False)
+
+
 # ----------------------------------------------------------------------------- inspect
 
 
