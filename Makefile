@@ -14,9 +14,18 @@ $(BIN)/python:
 install: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e .
 
+# The standard gate grid: x in [-2, 2], y and z in [-2.5, 2.5] at 0.05 m (826 k nodes).
+STD_BOUNDS := -2,2,-2.5,2.5,-2.5,2.5
+
 demo: install
-	$(SBC) build-map --force -o maps/gate.h5 --xdmf
-	@echo "outputs: maps/gate.h5 (distance map), maps/gate.xmf (ParaView sidecar)"
+	$(SBC) build-map samples/gate.stl --bounds-m=$(STD_BOUNDS) --force -o maps/gate.h5 --xdmf
+	$(SBC) inflate maps/gate.h5 --translation-m 0.1,0.1,0.1 --yaw-deg 10 --force \
+		-o maps/gate-inflated.h5 --mesh-out maps/gate-inflated.stl
+	@echo
+	@echo "outputs:"
+	@echo "  maps/gate.h5               distance map of the sample gate (maps/gate.xmf opens it in ParaView)"
+	@echo "  maps/gate-inflated.h5      worst-case map under 0.1 m / 10 deg gate-pose error"
+	@echo "  maps/gate-inflated.stl     the inflated gate surface"
 
 test: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[test]'

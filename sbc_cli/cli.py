@@ -15,6 +15,7 @@ from typing import Annotated, Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from .errors import InputError, SbcError
 
@@ -55,13 +56,24 @@ def handled(fn):
                 _print_warnings(caught)
                 if _state["debug"]:
                     raise
-                err_console.print(f"[bold red]error:[/] {exc}", markup=True, highlight=False, soft_wrap=True)
+                err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
                 raise typer.Exit(exc.exit_code) from None
             except KeyboardInterrupt:
                 if _state["debug"]:
                     raise
                 err_console.print("[bold red]interrupted[/] (no partial output was left)", highlight=False)
                 raise typer.Exit(130) from None
+            except (typer.Exit, typer.Abort):
+                raise
+            except Exception as exc:  # a bug, not bad input: still one line unless --debug
+                if _state["debug"]:
+                    raise
+                err_console.print(
+                    f"[bold red]error:[/] internal error: {type(exc).__name__}: {escape(str(exc))} "
+                    "(run with --debug for the traceback)",
+                    highlight=False, soft_wrap=True,
+                )  # fmt: skip
+                raise typer.Exit(1) from None
         _print_warnings(caught)
         return result
 
@@ -72,7 +84,7 @@ def _print_warnings(caught):
     for w in caught:
         if issubclass(w.category, (DeprecationWarning, PendingDeprecationWarning)):
             continue
-        err_console.print(f"[yellow]warning:[/] {w.message}", highlight=False, soft_wrap=True)
+        err_console.print(f"[yellow]warning:[/] {escape(str(w.message))}", highlight=False, soft_wrap=True)
 
 
 @app.callback()
@@ -214,6 +226,39 @@ def inflate_cmd(
     )
     if r.mesh_out is not None:
         console.print(f"wrote [bold]{r.mesh_out}[/] (inflated gate surface)", highlight=False)
+
+
+# ----------------------------------------------------------------------------- simulate
+
+
+@app.command("simulate")
+@handled
+def simulate_cmd(
+    out: Annotated[Path, typer.Option("-o", "--out", help="Output flight log (.mcap).")] = Path("samples/log.mcap"),
+    difficulty: Annotated[float, typer.Option("--difficulty", help="Largest offset between consecutive gate centres (m).")] = 1.0,
+    laps: Annotated[int, typer.Option("--laps", help="Laps of the 8-gate track.")] = 3,
+    seed: Annotated[int, typer.Option("--seed", help="Seeds the track and all noise.")] = 0,
+    encoding: Annotated[str, typer.Option("--encoding", help="'json' (Foxglove JSON schemas) or 'ros2' (CDR).")] = "json",
+    rate_hz: Annotated[float, typer.Option("--rate-hz", help="Control, perception and log rate (Hz).")] = 20.0,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite the output.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+):
+    """Fly a stand-in policy around a generated racing track and write the flight log (the sample log's source)."""
+    from .simulate import simulate
+
+    if laps < 1:
+        raise InputError(f"--laps must be >= 1, got {laps}")
+    s = simulate(out, difficulty_m=difficulty, laps=laps, seed=seed, encoding=encoding, force=force, rate_hz=rate_hz)
+    info = {"log": str(out), **s._asdict()}
+    if as_json:
+        print(json.dumps(info, indent=2, default=str))
+        return
+    console.print(
+        f"wrote [bold]{out}[/]: {s.steps} steps, {s.gates_passed} gates passed, {s.gates_missed} missed, "
+        f"{s.collisions} collisions, min gate distance {s.min_distance_m:.3f} m, "
+        f"track {s.track_length_m:.1f} m, {s.size_bytes / 1024:.0f} KiB",
+        highlight=False,
+    )
 
 
 # ----------------------------------------------------------------------------- inspect

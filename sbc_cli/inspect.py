@@ -63,6 +63,7 @@ def inspect_path(path: str | Path) -> dict:
 
 def render(info: dict, console) -> None:
     """Print an inspection dict as rich tables."""
+    from rich.markup import escape
     from rich.table import Table
 
     table = Table(title=f"{info.get('kind', '')} {info.get('path', '')}", show_header=False, title_justify="left")
@@ -74,13 +75,21 @@ def render(info: dict, console) -> None:
             for k, v in value.items():
                 add(f"{prefix}.{k}" if prefix else k, v)
         else:
-            table.add_row(prefix, _fmt(value))
+            table.add_row(escape(prefix), escape(_fmt(value)))
 
+    rows = info.get("channels")
     for key, value in info.items():
-        if key in ("kind", "path"):
+        if key in ("kind", "path") or (key == "channels" and rows):
             continue
         add(key, value)
     console.print(table)
+    if rows and isinstance(rows, list) and isinstance(rows[0], dict):
+        channels = Table(title="channels", title_justify="left")
+        for col in rows[0]:
+            channels.add_column(escape(str(col)))
+        for row in rows:
+            channels.add_row(*(escape(_fmt(row.get(col))) for col in rows[0]))
+        console.print(channels)
 
 
 def _fmt(value) -> str:

@@ -1,0 +1,972 @@
+"""Flight-log I/O: round trips in both encodings, bad logs, schema validity, inspect."""
+
+from __future__ import annotations
+
+import json
+import struct
+import warnings
+
+import numpy as np
+import pytest
+
+from sbc_cli.errors import LogError, OutputExistsError
+from sbc_cli.logs import (
+    JSON_SCHEMAS,
+    ROS2_MSGDEFS,
+    LogTopics,
+    LogWarning,
+    LogWriter,
+    inspect_log,
+    iter_log_messages,
+    load_schema,
+    read_log,
+)
+
+T0 = 1_700_000_000 * 10**9
+DT = 50_000_000
+N = 40
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _validate(value, schema, where="$"):
+    """Errors of ``value`` against ``schema``, for the JSON-schema keywords our schemas use."""
+    errors = []
+    types = schema.get("type")
+    if types is not None:
+        names = types if isinstance(types, list) else [types]
+        checks = {
+            "object": lambda v: isinstance(v, dict),
+            "array": lambda v: isinstance(v, list),
+            "string": lambda v: isinstance(v, str),
+            "boolean": lambda v: isinstance(v, bool),
+            "null": lambda v: v is None,
+            "integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
+            "number": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
+        }
+        if not any(checks[n](value) for n in names):
+            return [f"{where}: {value!r} is not of type {types}"]
+    if "const" in schema and value != schema["const"]:
+        errors.append(f"{where}: {value!r} != const {schema['const']!r}")
+    if "enum" in schema and value not in schema["enum"]:
+        errors.append(f"{where}: {value!r} not in {schema['enum']}")
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if "minimum" in schema and value < schema["minimum"]:
+            errors.append(f"{where}: {value} < minimum {schema['minimum']}")
+        if "maximum" in schema and value > schema["maximum"]:
+            errors.append(f"{where}: {value} > maximum {schema['maximum']}")
+    if "oneOf" in schema:
+        matches = sum(not _validate(value, option, where) for option in schema["oneOf"])
+        if matches != 1:
+            errors.append(f"{where}: {value!r} matches {matches} of oneOf")
+    if isinstance(value, dict):
+        for key in schema.get("required", []):
+            if key not in value:
+                errors.append(f"{where}: missing required {key!r}")
+        for key, sub in schema.get("properties", {}).items():
+            if key in value:
+                errors.extend(_validate(value[key], sub, f"{where}.{key}"))
+    if isinstance(value, list):
+        if len(value) < schema.get("minItems", 0):
+            errors.append(f"{where}: fewer than {schema['minItems']} items")
+        if "maxItems" in schema and len(value) > schema["maxItems"]:
+            errors.append(f"{where}: more than {schema['maxItems']} items")
+        if "items" in schema:
+            for i, item in enumerate(value):
+                errors.extend(_validate(item, schema["items"], f"{where}[{i}]"))
+    return errors
+
+
+def _pose_q(i):
+    yaw = 0.1 * i
+    return np.array([0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
+
+
+def _arrays(n=N):
+    i = np.arange(n)
+    pos = np.stack([0.1 * i, np.sin(i), 2.0 + 0.01 * i], axis=1)
+    quat = np.stack([_pose_q(k) for k in i])
+    vel = np.stack([np.cos(i), 0.5 * np.ones(n), -0.1 * i], axis=1)
+    gate_pos = np.stack([3.0 - 0.05 * i, 0.2 * np.cos(i), 0.1 * np.ones(n)], axis=1)
+    gate_q = np.stack([_pose_q(-k) for k in i])
+    gate_id = (i // 10) % 8
+    return pos, quat, vel, gate_pos, gate_q, gate_id
+
+
+TRUTH = (
+    np.arange(8),
+    np.stack([np.arange(8.0), np.ones(8), 2.5 * np.ones(8)], axis=1),
+    np.stack([_pose_q(k) for k in range(8)]),
+)
+BOUNDS = (0.25, 0.2, 0.15)
+
+
+def _write_log(path, encoding="json", n=N, diagnostics=False, **kw):
+    pos, quat, vel, gate_pos, gate_q, gate_id = _arrays(n)
+    with LogWriter(path, encoding, **kw) as log:
+        if encoding == "ros2":
+            log.write_gate_error_bounds(BOUNDS, 8.0)
+        log.write_gate_truth(T0, *TRUTH)
+        for k in range(n):
+            t = T0 + k * DT
+            log.write_pose(t, pos[k], quat[k])
+            log.write_gate_estimate(
+                t,
+                gate_id[k],
+                gate_pos[k],
+                gate_q[k],
+                "drone",
+                translation_bound_m=BOUNDS,
+                yaw_bound_deg=8.0,
+            )
+            log.write_command(t, vel[k], "body")
+            if diagnostics:
+                log.write_safe_command(t, 0.5 * vel[k], "body")
+                log.write_diagnostics(
+                    t,
+                    d_m=1.0 + k,
+                    h=float("nan") if k == 0 else 2.0,
+                    margin=0.1,
+                    modified=bool(k % 2),
+                    feasible=True,
+                    status="ok",
+                    gate_id=int(gate_id[k]),
+                )
+                log.write_scene_arrows(t, pos[k], vel[k], 0.5 * vel[k])
+    return path
+
+
+def _raw_json_log(path, messages, schemas=None):
+    """Write JSON messages [(topic, schema, payload or bytes, t_ns)] with the official writer."""
+    from mcap.writer import Writer
+
+    schemas = schemas or {}
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        channels = {}
+        for topic, schema, payload, t in messages:
+            if (topic, schema) not in channels:
+                enc, text = schemas.get(schema, ("jsonschema", None))
+                data = (
+                    text
+                    if text is not None
+                    else (
+                        json.dumps(load_schema(schema)).encode()
+                        if schema in JSON_SCHEMAS
+                        else b"{}"
+                    )
+                )
+                sid = w.register_schema(schema, enc, data)
+                channels[(topic, schema)] = w.register_channel(topic, "json", sid)
+            data = payload if isinstance(payload, bytes) else json.dumps(payload).encode()
+            w.add_message(channels[(topic, schema)], log_time=t, data=data, publish_time=t)
+        w.finish()
+    return path
+
+
+def _cmd(t, x=1.0, frame="body"):
+    return (
+        "/policy/cmd",
+        "sbc.VelocityCommand",
+        {
+            "timestamp": {"sec": t // 10**9, "nsec": t % 10**9},
+            "frame_id": frame,
+            "linear": {"x": x, "y": 0.0, "z": 0.0},
+        },
+        t,
+    )
+
+
+def _pose(t, x=0.0):
+    return (
+        "/drone/pose",
+        "foxglove.PoseInFrame",
+        {
+            "timestamp": {"sec": t // 10**9, "nsec": t % 10**9},
+            "frame_id": "world",
+            "pose": {
+                "position": {"x": x, "y": 0.0, "z": 1.0},
+                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+            },
+        },
+        t,
+    )
+
+
+def _gate(t, gid=0):
+    return (
+        "/perception/gate",
+        "sbc.GateEstimate",
+        {
+            "timestamp": {"sec": t // 10**9, "nsec": t % 10**9},
+            "gate_id": gid,
+            "frame_id": "drone",
+            "pose": {
+                "position": {"x": 3.0, "y": 0.0, "z": 0.0},
+                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+            },
+            "error_bounds": {"translation_m": [0.2, 0.2, 0.1], "yaw_deg": 5.0},
+        },
+        t,
+    )
+
+
+def _steps(n=5, **over):
+    out = []
+    for k in range(n):
+        t = T0 + k * DT
+        out += [_pose(t, 0.1 * k), _gate(t), _cmd(t)]
+    return out
+
+
+# --------------------------------------------------------------------------- round trips
+
+
+@pytest.mark.parametrize("encoding", ["json", "ros2"])
+def test_round_trip_arrays_equal(tmp_path, encoding):
+    path = _write_log(tmp_path / f"log_{encoding}.mcap", encoding)
+    log = read_log(path)
+    pos, quat, vel, gate_pos, gate_q, gate_id = _arrays()
+    times = T0 + DT * np.arange(N)
+    assert log.encoding == encoding
+    assert log.warnings == ()
+    np.testing.assert_array_equal(log.pose_time_ns, times)
+    np.testing.assert_array_equal(log.pose_position_m, pos)
+    np.testing.assert_array_equal(log.pose_quat_xyzw, quat)
+    np.testing.assert_array_equal(log.cmd_time_ns, times)
+    np.testing.assert_array_equal(log.cmd_velocity_mps, vel)
+    assert log.cmd_frame == "body"
+    np.testing.assert_array_equal(log.gate_time_ns, times)
+    np.testing.assert_array_equal(log.gate_id, gate_id)
+    np.testing.assert_array_equal(log.gate_position_m, gate_pos)
+    np.testing.assert_array_equal(log.gate_quat_xyzw, gate_q)
+    assert log.gate_frame == "drone"
+    np.testing.assert_array_equal(log.gate_translation_bound_m, np.tile(BOUNDS, (N, 1)))
+    np.testing.assert_array_equal(log.gate_yaw_bound_deg, np.full(N, 8.0))
+    assert log.has_truth
+    np.testing.assert_array_equal(log.truth_gate_id, TRUTH[0])
+    np.testing.assert_array_equal(log.truth_position_m, TRUTH[1])
+    np.testing.assert_array_equal(log.truth_quat_xyzw, TRUTH[2])
+    assert log.pose_time_ns.dtype == np.int64 and log.pose_position_m.shape == (N, 3)
+    assert log.command_channel.topic == "/policy/cmd"
+    assert {c.topic for c in log.channels} == {
+        "/drone/pose",
+        "/policy/cmd",
+        "/perception/gate",
+        "/truth/gates",
+    }
+
+
+@pytest.mark.parametrize("encoding", ["json", "ros2"])
+def test_official_reader_reads_our_logs(tmp_path, encoding):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    path = _write_log(tmp_path / "log.mcap", encoding, diagnostics=True)
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert (
+            summary is not None
+            and summary.statistics.message_count == inspect_log(path)["message_count"]
+        )
+        n = 0
+        for schema, channel, message in reader.iter_messages():
+            if channel.message_encoding == "cdr":
+                decoded = DecoderFactory().decoder_for("cdr", schema)(message.data)
+                assert hasattr(decoded, "header")
+            else:
+                json.loads(message.data)
+            n += 1
+    assert n == summary.statistics.message_count
+
+
+def test_reads_logs_from_the_official_ros2_writer_with_odometry(tmp_path):
+    """PoseStamped/TwistStamped/Odometry written directly with mcap_ros2's Writer."""
+    from mcap_ros2.writer import Writer
+
+    path = tmp_path / "odom.mcap"
+    pos, quat, vel, gate_pos, gate_q, gate_id = _arrays(10)
+    with open(path, "wb") as f:
+        w = Writer(f)
+        odom = w.register_msgdef("nav_msgs/msg/Odometry", ROS2_MSGDEFS["nav_msgs/msg/Odometry"])
+        ps = w.register_msgdef(
+            "geometry_msgs/msg/PoseStamped", ROS2_MSGDEFS["geometry_msgs/msg/PoseStamped"]
+        )
+        for k in range(10):
+            t = T0 + k * DT
+            stamp = {"sec": t // 10**9, "nanosec": t % 10**9}
+            xyz = dict(zip("xyz", pos[k].tolist(), strict=True))
+            q = dict(zip("xyzw", quat[k].tolist(), strict=True))
+            v = dict(zip("xyz", vel[k].tolist(), strict=True))
+            msg = {
+                "header": {"stamp": stamp, "frame_id": "odom"},
+                "child_frame_id": "base_link",
+                "pose": {"pose": {"position": xyz, "orientation": q}, "covariance": [0.0] * 36},
+                "twist": {
+                    "twist": {"linear": v, "angular": {"x": 0, "y": 0, "z": 0}},
+                    "covariance": [0.0] * 36,
+                },
+            }
+            w.write_message("/odom", odom, msg, log_time=t)
+            w.write_message("/cmd", odom, msg, log_time=t)
+            w.write_message(
+                "/gate",
+                ps,
+                {
+                    "header": {"stamp": stamp, "frame_id": f"drone/gate_{gate_id[k]}"},
+                    "pose": {
+                        "position": dict(zip("xyz", gate_pos[k].tolist(), strict=True)),
+                        "orientation": dict(zip("xyzw", gate_q[k].tolist(), strict=True)),
+                    },
+                },
+                log_time=t,
+            )
+        w.finish()
+    log = read_log(path, LogTopics(pose="/odom", command="/cmd", gate="/gate", truth=None))
+    np.testing.assert_array_equal(log.pose_position_m, pos)
+    np.testing.assert_array_equal(log.pose_quat_xyzw, quat)
+    np.testing.assert_array_equal(log.cmd_velocity_mps, vel)
+    assert log.cmd_frame == "body" and log.gate_frame == "drone"
+    np.testing.assert_array_equal(log.gate_id, gate_id)
+    assert np.isnan(log.gate_yaw_bound_deg).all()  # no bounds metadata in this file
+    assert not log.has_truth
+
+
+@pytest.mark.parametrize("encoding", ["json", "ros2"])
+def test_copy_channels_and_add_filter_outputs(tmp_path, encoding):
+    src = _write_log(tmp_path / "in.mcap", encoding)
+    flight = read_log(src)
+    out = tmp_path / "out.mcap"
+    with LogWriter(out, flight.encoding) as w:
+        for msg in iter_log_messages(src, decode=False):
+            w.copy_message(msg)
+        for k, t in enumerate(flight.cmd_time_ns):
+            w.write_safe_command(
+                t, 0.5 * flight.cmd_velocity_mps[k], flight.cmd_frame, like=flight.command_channel
+            )
+            w.write_diagnostics(
+                t, d_m=1.0, h=0.5, margin=0.0, modified=True, feasible=True, status="ok"
+            )
+            w.write_scene_arrows(
+                t, flight.pose_position_m[k], flight.cmd_velocity_mps[k], [0, 0, 0]
+            )
+    before = [
+        (m.topic, m.log_time_ns, m.data, m.schema_name, m.encoding)
+        for m in iter_log_messages(src, decode=False)
+    ]
+    after = [
+        (m.topic, m.log_time_ns, m.data, m.schema_name, m.encoding)
+        for m in iter_log_messages(out, decode=False)
+    ]
+    copied = [m for m in after if not m[0].startswith("/sbc/")]
+    assert copied == before
+    safe = read_log(out, LogTopics(command="/sbc/safe_cmd"))
+    assert safe.command_channel.schema_name == flight.command_channel.schema_name
+    assert safe.command_channel.message_encoding == flight.command_channel.message_encoding
+    np.testing.assert_array_equal(safe.cmd_velocity_mps, 0.5 * flight.cmd_velocity_mps)
+    info = inspect_log(out)
+    topics = {c["topic"]: c for c in info["channels"]}
+    assert topics["/sbc/diagnostics"]["schema"] == "sbc.FilterDiagnostics"
+    assert topics["/sbc/arrows"]["schema"] == "foxglove.SceneUpdate"
+    assert topics["/sbc/safe_cmd"]["message_count"] == N
+
+
+def test_safe_command_like_odometry(tmp_path):
+    from sbc_cli.logs import ChannelInfo
+
+    like = ChannelInfo(
+        1,
+        "/cmd",
+        "cdr",
+        "nav_msgs/msg/Odometry",
+        "ros2msg",
+        ROS2_MSGDEFS["nav_msgs/msg/Odometry"].encode(),
+        {},
+    )
+    path = tmp_path / "o.mcap"
+    with LogWriter(path, "ros2") as w:
+        for k in range(3):
+            w.write_pose(T0 + k, [k, 0, 0], [0, 0, 0, 1])
+            w.write_safe_command(T0 + k, [1.0, 2.0, k], "world", like=like, topic="/policy/cmd")
+    log = read_log(path, LogTopics(gate=None))
+    assert log.command_channel.schema_name == "nav_msgs/msg/Odometry"
+    np.testing.assert_array_equal(log.cmd_velocity_mps[:, 2], [0, 1, 2])
+    assert log.cmd_frame == "world"
+
+
+def test_ros2_type_in_json_log_is_refused(tmp_path):
+    from sbc_cli.logs import ChannelInfo
+
+    like = ChannelInfo(1, "/cmd", "cdr", "geometry_msgs/msg/TwistStamped", "ros2msg", b"", {})
+    with pytest.raises(LogError, match="encoding='ros2'"):
+        with LogWriter(tmp_path / "x.mcap", "json") as w:
+            w.write_safe_command(T0, [1, 0, 0], "body", like=like)
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_writer_is_atomic_and_respects_force(tmp_path):
+    path = tmp_path / "log.mcap"
+    with pytest.raises(RuntimeError):
+        with LogWriter(path) as w:
+            w.write_pose(T0, [0, 0, 0], [0, 0, 0, 1])
+            raise RuntimeError("boom")
+    assert not path.exists() and list(tmp_path.iterdir()) == []
+    _write_log(path)
+    with pytest.raises(OutputExistsError):
+        _write_log(path)
+    _write_log(path, n=3, force=True)
+    assert len(read_log(path).pose_time_ns) == 3
+
+
+def test_writer_refuses_non_finite(tmp_path):
+    with pytest.raises(LogError, match="non-finite"):
+        with LogWriter(tmp_path / "a.mcap") as w:
+            w.write_pose(T0, [np.nan, 0, 0], [0, 0, 0, 1])
+    with pytest.raises(LogError, match="non-finite"):
+        with LogWriter(tmp_path / "b.mcap", "ros2") as w:
+            w.write_command(T0, [np.inf, 0, 0], "body")
+
+
+# --------------------------------------------------------------------------- schemas
+
+
+def test_messages_valid_against_their_schemas(tmp_path):
+    path = _write_log(tmp_path / "log.mcap", diagnostics=True)
+    seen = set()
+    for msg in iter_log_messages(path):
+        schema = json.loads(msg.channel.schema_data)
+        assert schema == load_schema(msg.schema_name)  # the file carries the packaged schema
+        errors = _validate(msg.payload, schema)
+        assert not errors, (msg.topic, errors[:3])
+        seen.add(msg.schema_name)
+    assert seen == {
+        "foxglove.PoseInFrame",
+        "sbc.VelocityCommand",
+        "sbc.GateEstimate",
+        "sbc.GateTruth",
+        "sbc.FilterDiagnostics",
+        "foxglove.SceneUpdate",
+    }
+
+
+def test_messages_valid_with_jsonschema_if_installed(tmp_path):
+    jsonschema = pytest.importorskip("jsonschema")
+    path = _write_log(tmp_path / "log.mcap", diagnostics=True)
+    for msg in iter_log_messages(path):
+        jsonschema.validate(msg.payload, json.loads(msg.channel.schema_data))
+
+
+def test_validator_catches_bad_messages():
+    pose = load_schema("foxglove.PoseInFrame")
+    good = _pose(T0)[2]
+    assert _validate(good, pose) == []
+    bad = json.loads(json.dumps(good))
+    del bad["pose"]["orientation"]["w"]
+    bad["timestamp"]["nsec"] = 10**9
+    assert len(_validate(bad, pose)) == 2
+    scene = load_schema("foxglove.SceneUpdate")
+    assert _validate(
+        {"deletions": [{"timestamp": {"sec": 0, "nsec": 0}, "type": 2, "id": ""}]}, scene
+    )
+
+
+def test_schema_files_are_the_foxglove_ones():
+    for name in ("foxglove.PoseInFrame", "foxglove.FrameTransform", "foxglove.SceneUpdate"):
+        schema = load_schema(name)
+        assert schema["title"] == name
+        assert "foxglove-sdk" in schema["$comment"]
+    arrow = load_schema("foxglove.SceneUpdate")["properties"]["entities"]["items"]["properties"][
+        "arrows"
+    ]
+    assert arrow["items"]["title"] == "foxglove.ArrowPrimitive"
+    for name in JSON_SCHEMAS:
+        assert load_schema(name)["title"] == name
+
+
+# --------------------------------------------------------------------------- inspect
+
+
+def test_inspect_counts(tmp_path):
+    path = _write_log(tmp_path / "log.mcap", diagnostics=True)
+    info = inspect_log(path)
+    counts = {c["topic"]: c["message_count"] for c in info["channels"]}
+    assert counts == {
+        "/drone/pose": N,
+        "/policy/cmd": N,
+        "/perception/gate": N,
+        "/truth/gates": 1,
+        "/sbc/safe_cmd": N,
+        "/sbc/diagnostics": N,
+        "/sbc/arrows": N,
+    }
+    assert info["message_count"] == 6 * N + 1
+    assert info["start_time_ns"] == T0 and info["end_time_ns"] == T0 + (N - 1) * DT
+    assert info["duration_s"] == pytest.approx((N - 1) * DT / 1e9)
+    assert info["encodings"] == ["json"] and info["complete"] and info["warnings"] == []
+    assert "sbc.GateEstimate" in info["schemas"]
+    ros = inspect_log(_write_log(tmp_path / "r.mcap", "ros2"))
+    assert ros["profile"] == "ros2" and ros["encodings"] == ["cdr"]
+    assert {c["topic"]: c["message_count"] for c in ros["channels"]}["/truth/gates"] == 8
+    assert "sbc.gate_error_bounds" in ros["metadata"]
+
+
+# --------------------------------------------------------------------------- bad logs
+
+
+def test_not_an_mcap_file(tmp_path):
+    path = tmp_path / "x.mcap"
+    path.write_bytes(b"hello world, not a log")
+    with pytest.raises(LogError, match="not an MCAP file") as err:
+        read_log(path)
+    assert str(path) in str(err.value) and "\n" not in str(err.value)
+    with pytest.raises(LogError, match="cannot open"):
+        read_log(tmp_path / "missing.mcap")
+
+
+def test_truncated_file_reads_what_is_readable(tmp_path):
+    # small chunks so that a cut keeps some complete chunks
+    path = tmp_path / "log.mcap"
+    from mcap.writer import Writer
+
+    messages = _steps(60)
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=2000)
+        w.start()
+        ids = {}
+        for topic, schema, payload, t in messages:
+            if topic not in ids:
+                sid = w.register_schema(
+                    schema, "jsonschema", json.dumps(load_schema(schema)).encode()
+                )
+                ids[topic] = w.register_channel(topic, "json", sid)
+            w.add_message(ids[topic], log_time=t, data=json.dumps(payload).encode(), publish_time=t)
+        w.finish()
+    full = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(full[: len(full) // 2])
+    log = read_log(cut)
+    assert 0 < len(log.cmd_time_ns) < 60
+    (warning,) = log.warnings
+    assert "stopped at byte offset" in warning and "truncated" in warning
+    assert warning.startswith("read ") and "messages" in warning
+    with pytest.raises(LogError, match="stopped at byte offset"):
+        read_log(cut, strict=True)
+    info = inspect_log(cut)
+    assert not info["complete"] and info["warnings"] and 0 < info["message_count"] < 180
+    with pytest.warns(LogWarning, match="stopped at byte offset"):
+        got = list(iter_log_messages(cut))
+    assert len(got) == info["message_count"]
+    with pytest.raises(LogError):
+        list(iter_log_messages(cut, strict=True))
+    # cut inside the first chunk: nothing readable, so the topics are missing
+    short = tmp_path / "short.mcap"
+    short.write_bytes(full[:100])
+    with pytest.raises(LogError, match="missing"):
+        read_log(short)
+
+
+def test_messages_of_a_cut_off_chunk_are_recovered(tmp_path):
+    path = _write_log(tmp_path / "log.mcap", n=200, compression="none", chunk_size=10 << 20)
+    full = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(full[: int(len(full) * 0.6)])
+    log = read_log(cut)
+    (warning,) = log.warnings
+    assert "stopped at byte offset" in warning and "recovered" in warning
+    assert 50 < len(log.pose_time_ns) < 200
+    np.testing.assert_array_equal(log.pose_position_m, _arrays(200)[0][: len(log.pose_time_ns)])
+
+
+@pytest.mark.parametrize("compression", ["lz4", "none"])
+def test_other_compressions_round_trip(tmp_path, compression):
+    path = _write_log(tmp_path / "log.mcap", compression=compression, chunk_size=2000)
+    log = read_log(path)
+    assert log.warnings == () and len(log.pose_time_ns) == N
+    np.testing.assert_array_equal(log.cmd_velocity_mps, _arrays()[2])
+
+
+def test_every_truncation_is_handled(tmp_path):
+    path = _write_log(tmp_path / "log.mcap", n=5)
+    full = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    for size in list(range(0, 64)) + list(range(64, len(full), 97)):
+        cut.write_bytes(full[:size])
+        try:
+            read_log(cut)
+        except LogError as exc:
+            assert "\n" not in str(exc)
+
+
+def test_flipped_bytes(tmp_path):
+    path = _write_log(tmp_path / "log.mcap", n=200)
+    full = bytearray(path.read_bytes())
+    rng = np.random.default_rng(1)
+    outcomes = set()
+    bad = tmp_path / "bad.mcap"
+    for _ in range(40):
+        data = bytearray(full)
+        for pos in rng.integers(8, len(full) - 8, size=3):
+            data[pos] ^= 0xFF
+        bad.write_bytes(bytes(data))
+        try:
+            log = read_log(bad)
+            outcomes.add("warned" if log.warnings else "clean")
+        except LogError as exc:
+            assert "\n" not in str(exc)
+            outcomes.add("error")
+    assert "clean" not in outcomes or len(outcomes) > 1  # corruption is noticed
+    # a flip inside the compressed chunk data: the chunk is skipped with a warning
+    offset = len(full) // 4
+    data = bytearray(full)
+    for k in range(16):
+        data[offset + k] ^= 0x55
+    bad.write_bytes(bytes(data))
+    with pytest.raises(LogError) as err:
+        read_log(bad)
+    assert "chunk" in str(err.value) or "stopped" in str(err.value) or "missing" in str(err.value)
+    info = inspect_log(bad)
+    assert any("chunk" in w or "stopped" in w for w in info["warnings"])
+
+
+def test_corrupt_chunk_is_skipped_and_later_chunks_read(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / "log.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=1500)
+        w.start()
+        ids = {}
+        for topic, schema, payload, t in _steps(40):
+            if topic not in ids:
+                sid = w.register_schema(schema, "jsonschema", b"{}")
+                ids[topic] = w.register_channel(topic, "json", sid)
+            w.add_message(ids[topic], log_time=t, data=json.dumps(payload).encode(), publish_time=t)
+        w.finish()
+    data = bytearray(path.read_bytes())
+    # find the second chunk record and damage its compressed bytes (framing intact)
+    offset, chunks = 8, []
+    while offset < len(data):
+        op, length = struct.unpack_from("<BQ", data, offset)
+        if op == 0x06:
+            chunks.append((offset, length))
+        if op == 0x0F:
+            break
+        offset += 9 + length
+    start, length = chunks[1]
+    for k in range(60, 80):
+        data[start + 9 + k] ^= 0xA5
+    path.write_bytes(bytes(data))
+    log = read_log(path)
+    assert any(w.startswith(f"skipped the chunk at byte offset {start}") for w in log.warnings)
+    assert 0 < len(log.cmd_time_ns) < 40
+    assert log.cmd_time_ns[-1] == T0 + 39 * DT  # chunks after the damaged one were read
+
+
+def test_unknown_schema_and_encoding(tmp_path):
+    msgs = _steps(3)
+    msgs[0] = ("/drone/pose", "acme.Pose", {"p": 1}, msgs[0][3])
+    path = _raw_json_log(
+        tmp_path / "a.mcap", [m for m in msgs if m[0] != "/drone/pose"] + [msgs[0]]
+    )
+    with pytest.raises(LogError, match="unknown schema 'acme.Pose'") as err:
+        read_log(path)
+    assert "/drone/pose" in str(err.value) and "foxglove.PoseInFrame" in str(err.value)
+
+    from mcap.writer import Writer
+
+    path = tmp_path / "b.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("sbc.VelocityCommand", "protobuf", b"\x00")
+        cid = w.register_channel("/policy/cmd", "protobuf", sid)
+        w.add_message(cid, log_time=T0, data=b"\x01\x02", publish_time=T0)
+        w.finish()
+    with pytest.raises(LogError, match="message encoding 'protobuf'"):
+        read_log(path, LogTopics(gate=None))
+
+
+def test_missing_topic_lists_present_ones(tmp_path):
+    path = _raw_json_log(tmp_path / "a.mcap", [m for m in _steps(3) if m[0] != "/perception/gate"])
+    with pytest.raises(
+        LogError,
+        match=r"topic /perception/gate is missing \(topics present: /drone/pose, /policy/cmd\)",
+    ):
+        read_log(path)
+    log = read_log(path, LogTopics(gate=None))
+    assert len(log.gate_time_ns) == 0 and log.gate_frame == ""
+
+
+def test_no_commands(tmp_path):
+    path = _raw_json_log(tmp_path / "a.mcap", [m for m in _steps(3) if m[0] != "/policy/cmd"])
+    with pytest.raises(LogError, match="no velocity commands: topic /policy/cmd is missing"):
+        read_log(path)
+    # a command channel whose every message is unusable
+    msgs = _steps(3)
+    msgs = [m if m[0] != "/policy/cmd" else _cmd(m[3], x=float("nan")) for m in msgs]
+    path = _raw_json_log(tmp_path / "b.mcap", msgs)
+    with pytest.raises(LogError, match="no usable velocity commands on /policy/cmd .*non-finite"):
+        read_log(path)
+
+
+@pytest.mark.parametrize("bad", ["NaN", "Infinity", "-Infinity", "null"])
+def test_non_finite_steps_are_skipped_and_counted(tmp_path, bad):
+    msgs = _steps(6)
+    out = []
+    for topic, schema, payload, t in msgs:
+        data = json.dumps(payload).encode()
+        if topic == "/drone/pose" and t in (T0 + DT, T0 + 3 * DT):
+            data = data.replace(b'"x": 0.1', b'"x": ' + bad.encode()).replace(
+                b'"x": 0.30000000000000004', b'"x": ' + bad.encode()
+            )
+            assert bad.encode() in data
+        out.append((topic, schema, data, t))
+    path = _raw_json_log(tmp_path / "a.mcap", out)
+    log = read_log(path)
+    assert len(log.pose_time_ns) == 4 and log.skipped == {"/drone/pose": 2}
+    assert log.warnings == ("skipped 2 messages on /drone/pose: non-finite values",)
+    assert np.isfinite(log.pose_position_m).all()
+    np.testing.assert_array_equal(log.pose_time_ns, T0 + DT * np.array([0, 2, 4, 5]))
+    with pytest.raises(LogError, match="skipped 2 messages"):
+        read_log(path, strict=True)
+
+
+def test_non_finite_in_ros2_log(tmp_path):
+    from mcap_ros2.writer import Writer
+
+    path = tmp_path / "r.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        ps = w.register_msgdef(
+            "geometry_msgs/msg/PoseStamped", ROS2_MSGDEFS["geometry_msgs/msg/PoseStamped"]
+        )
+        tw = w.register_msgdef(
+            "geometry_msgs/msg/TwistStamped", ROS2_MSGDEFS["geometry_msgs/msg/TwistStamped"]
+        )
+        for k in range(4):
+            t = T0 + k * DT
+            h = {"stamp": {"sec": 0, "nanosec": k}, "frame_id": "world"}
+            w.write_message(
+                "/drone/pose",
+                ps,
+                {
+                    "header": h,
+                    "pose": {
+                        "position": {"x": float(k), "y": 0.0, "z": 0.0},
+                        "orientation": {"w": 1.0},
+                    },
+                },
+                log_time=t,
+            )
+            w.write_message(
+                "/policy/cmd",
+                tw,
+                {"header": h, "twist": {"linear": {"x": float("inf") if k == 2 else 1.0}}},
+                log_time=t,
+            )
+        w.finish()
+    log = read_log(path, LogTopics(gate=None))
+    assert (
+        log.skipped == {"/policy/cmd": 1} and len(log.cmd_time_ns) == 3 and log.cmd_frame == "world"
+    )
+
+
+@pytest.mark.parametrize("topic", ["/drone/pose", "/policy/cmd"])
+def test_time_going_backwards(tmp_path, topic):
+    msgs = _steps(5)
+    target = [i for i, m in enumerate(msgs) if m[0] == topic][3]
+    m = msgs[target]
+    msgs[target] = (m[0], m[1], m[2], T0 + DT // 2)  # earlier than message 2
+    path = _raw_json_log(tmp_path / "a.mcap", msgs)
+    with pytest.raises(
+        LogError, match=f"time does not increase on {topic}: message 3 at .* follows message 2"
+    ) as err:
+        read_log(path)
+    assert "\n" not in str(err.value)
+
+
+def test_malformed_json_is_skipped(tmp_path):
+    msgs = _steps(4)
+    msgs[0] = (msgs[0][0], msgs[0][1], b"{not json", msgs[0][3])
+    path = _raw_json_log(tmp_path / "a.mcap", msgs)
+    log = read_log(path)
+    assert log.skipped == {"/drone/pose": 1}
+    assert "malformed" in log.warnings[0]
+
+
+# --------------------------------------------------------------------------- decompression bombs
+
+
+def _handmade(path, chunk_kwargs, extra_records=()):
+    """A minimal MCAP: magic, header, one chunk (fields given), data end, footer, magic."""
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import Chunk, DataEnd, Footer, Header
+
+    rb = RecordBuilder()
+    Header(profile="", library="test").write(rb)
+    Chunk(**chunk_kwargs).write(rb)
+    for record in extra_records:
+        record.write(rb)
+    DataEnd(0).write(rb)
+    Footer(0, 0, 0).write(rb)
+    path.write_bytes(b"\x89MCAP0\r\n" + rb.end() + b"\x89MCAP0\r\n")
+    return path
+
+
+def _no_decompression(monkeypatch):
+    import lz4.frame
+    import zstandard
+
+    def boom(*a, **k):
+        raise AssertionError("decompression attempted")
+
+    monkeypatch.setattr(zstandard, "ZstdDecompressor", boom)
+    monkeypatch.setattr(zstandard, "decompress", boom)
+    monkeypatch.setattr(lz4.frame, "LZ4FrameDecompressor", boom)
+    monkeypatch.setattr(lz4.frame, "decompress", boom)
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4"])
+def test_huge_declared_chunk_size_is_refused_before_decompressing(
+    tmp_path, monkeypatch, compression
+):
+    import lz4.frame
+    import zstandard
+
+    packed = (
+        zstandard.compress(b"x" * 100) if compression == "zstd" else lz4.frame.compress(b"x" * 100)
+    )
+    path = _handmade(
+        tmp_path / "bomb.mcap",
+        dict(
+            compression=compression,
+            data=packed,
+            message_start_time=0,
+            message_end_time=0,
+            uncompressed_crc=0,
+            uncompressed_size=1 << 40,
+        ),
+    )
+    _no_decompression(monkeypatch)
+    with pytest.raises(
+        LogError, match=r"chunk at byte offset \d+ declares 1099511627776 bytes .*refusing"
+    ) as err:
+        read_log(path)
+    assert "\n" not in str(err.value)
+    with pytest.raises(LogError, match="refusing"):
+        inspect_log(path)
+    with pytest.raises(LogError, match="refusing"):
+        list(iter_log_messages(path))
+
+
+def test_absurd_ratio_is_refused(tmp_path, monkeypatch):
+    import zstandard
+
+    packed = zstandard.compress(b"\x00" * 1000)
+    path = _handmade(
+        tmp_path / "bomb.mcap",
+        dict(
+            compression="zstd",
+            data=packed,
+            message_start_time=0,
+            message_end_time=0,
+            uncompressed_crc=0,
+            uncompressed_size=64 << 20,
+        ),
+    )  # 64 MiB from a few bytes
+    _no_decompression(monkeypatch)
+    with pytest.raises(LogError, match="refusing to decompress"):
+        read_log(path)
+
+
+def test_real_bomb_with_small_declared_size_is_bounded(tmp_path):
+    """A chunk declaring 4 kB whose zstd data inflates to 256 MiB: only 4 kB + 1 is read."""
+    import tracemalloc
+
+    import zstandard
+
+    packed = zstandard.ZstdCompressor(level=19, write_content_size=False).compress(
+        b"\x00" * (256 << 20)
+    )
+    path = _handmade(
+        tmp_path / "bomb.mcap",
+        dict(
+            compression="zstd",
+            data=packed,
+            message_start_time=0,
+            message_end_time=0,
+            uncompressed_crc=0,
+            uncompressed_size=4096,
+        ),
+    )
+    tracemalloc.start()
+    info = inspect_log(path)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 64 << 20
+    assert any("skipped the chunk" in w and "declared 4096" in w for w in info["warnings"])
+
+
+def test_lying_zstd_frame_header_is_bounded(tmp_path):
+    """A zstd frame claiming a huge content size must not make the reader allocate it."""
+    import tracemalloc
+
+    import zstandard
+
+    frame = bytearray(zstandard.ZstdCompressor(write_content_size=True).compress(b"hello" * 10))
+    # rewrite the frame-content-size field: descriptor byte after the 4-byte magic
+    desc = frame[4]
+    assert desc >> 6 == 0 and desc & 0x20  # 1-byte FCS, single segment
+    lying = (
+        bytes(frame[:4])
+        + bytes([(desc & 0x3F) | 0xC0])
+        + struct.pack("<Q", 1 << 40)
+        + bytes(frame[6:])
+    )
+    path = _handmade(
+        tmp_path / "lie.mcap",
+        dict(
+            compression="zstd",
+            data=lying,
+            message_start_time=0,
+            message_end_time=0,
+            uncompressed_crc=0,
+            uncompressed_size=50,
+        ),
+    )
+    tracemalloc.start()
+    info = inspect_log(path)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 64 << 20
+    assert info["message_count"] == 0
+
+
+def test_record_longer_than_the_file(tmp_path):
+    path = _write_log(tmp_path / "log.mcap", n=5)
+    data = bytearray(path.read_bytes())
+    # the header record follows the magic: give it an absurd length
+    struct.pack_into("<Q", data, 9, 1 << 50)
+    path.write_bytes(bytes(data))
+    with pytest.raises(LogError, match=r"missing") as err:
+        read_log(path)
+    info = inspect_log(path)
+    assert info["warnings"] == [
+        f"read 0 messages, stopped at byte offset 8: record (opcode 0x01) claims {1 << 50} bytes "
+        f"but only {len(data) - 17} remain (truncated or corrupted)"
+    ]
+    assert "\n" not in str(err.value)
+
+
+def test_warnings_module_not_used_by_read_log(tmp_path):
+    path = _write_log(tmp_path / "log.mcap", n=5)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:-40])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        log = read_log(cut)
+    # only the summary was cut: every message is there and nothing to warn about
+    assert len(log.pose_time_ns) == 5
