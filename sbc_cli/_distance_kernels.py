@@ -71,7 +71,7 @@ def centre_distances(centres, tris):
 
 @njit(cache=True, parallel=True)
 def cell_distances(
-    ps, fstart, fcount, fcentre, fradius, fcoarse, cptr, cidx, tris,
+    ps, fstart, fcount, fcentre, fradius, fcoarse, ccentre, cptr, cidx, cdist, tris,
     closed, faces, face_normals, vertex_normals, edge_normals, face_edges, out_d, out_g,
 ):  # fmt: skip
     """Exact distance and gradient of every point, cell by cell.
@@ -89,26 +89,38 @@ def cell_distances(
         c = fcoarse[f]
         k0, k1 = cptr[c], cptr[c + 1]
         m = k1 - k0
+        # the coarse candidates come sorted by their distance to the coarse centre, and
+        # d_k(fine centre) >= d_k(coarse centre) - |fine centre - coarse centre|, so the
+        # scan stops once no later candidate can be within the cull limit
+        off = math.sqrt(
+            (fcentre[f, 0] - ccentre[c, 0]) ** 2 + (fcentre[f, 1] - ccentre[c, 1]) ** 2 + (fcentre[f, 2] - ccentre[c, 2]) ** 2
+        )
         dc = np.empty(m)
+        kk = np.empty(m, dtype=np.int64)
+        nd = 0
         dmin = np.inf
-        for j in range(m):
-            d = math.sqrt(closest(fcentre[f, 0], fcentre[f, 1], fcentre[f, 2], tris[cidx[k0 + j]])[0])
-            dc[j] = d
+        for j in range(k0, k1):
+            if cdist[j] - off > (dmin + 2.0 * fradius[f]) * (1.0 + CULL_EPS) + CULL_EPS:
+                break
+            d = math.sqrt(closest(fcentre[f, 0], fcentre[f, 1], fcentre[f, 2], tris[cidx[j]])[0])
+            dc[nd] = d
+            kk[nd] = cidx[j]
+            nd += 1
             if d < dmin:
                 dmin = d
         limit = (dmin + 2.0 * fradius[f]) * (1.0 + CULL_EPS) + CULL_EPS
         # survivors sorted by centre distance, so that each point can stop early
-        surv = np.empty(m, dtype=np.int64)
-        sdc = np.empty(m)
+        surv = np.empty(nd, dtype=np.int64)
+        sdc = np.empty(nd)
         ns = 0
-        for j in range(m):
+        for j in range(nd):
             if dc[j] <= limit:
                 pos = ns
                 while pos > 0 and sdc[pos - 1] > dc[j]:
                     surv[pos] = surv[pos - 1]
                     sdc[pos] = sdc[pos - 1]
                     pos -= 1
-                surv[pos] = cidx[k0 + j]
+                surv[pos] = kk[j]
                 sdc[pos] = dc[j]
                 ns += 1
         cx0, cy0, cz0 = fcentre[f, 0], fcentre[f, 1], fcentre[f, 2]

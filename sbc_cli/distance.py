@@ -182,7 +182,10 @@ class SurfaceQuery:
         dc = K.centre_distances((clo + chi) / 2, self.tris)
         cr = np.linalg.norm(chi - clo, axis=1) / 2
         keep = dc <= ((dc.min(axis=1) + 2 * cr) * (1 + K.CULL_EPS) + K.CULL_EPS)[:, None]
-        rows, cidx = np.nonzero(keep)  # row-major: candidates sorted by triangle in each cell
+        # candidates of each coarse cell, nearest first (ties by triangle index)
+        rows, cols = np.nonzero(keep)
+        order = np.lexsort((cols, dc[rows, cols], rows))
+        rows, cidx, cdist = rows[order], cols[order], dc[rows[order], cols[order]]
         cptr = np.r_[0, np.cumsum(np.bincount(rows, minlength=nc))]
         n = len(ps)
         d = np.empty(n)
@@ -191,7 +194,8 @@ class SurfaceQuery:
         empty_i, empty_f = np.zeros((1, 3), np.int64), np.zeros((1, 3))
         K.cell_distances(
             ps, fstart, fcount, np.ascontiguousarray((flo + fhi) / 2), np.linalg.norm(fhi - flo, axis=1) / 2,
-            fcoarse.astype(np.int64), cptr, cidx.astype(np.int64), self.tris, closed,
+            fcoarse.astype(np.int64), np.ascontiguousarray((clo + chi) / 2), cptr, cidx.astype(np.int64),
+            np.ascontiguousarray(cdist), self.tris, closed,
             self.obstacle.faces, self.face_normals,
             self.vertex_normals if closed else empty_f, self.edge_normals if closed else empty_f,
             self.face_edges if closed else empty_i, d, g,

@@ -87,6 +87,18 @@ class DistanceMap:
     def attrs(self) -> dict:
         return self.data.attrs
 
+    def signed_estimate(self, points) -> np.ndarray:
+        """Trilinear interpolation of the stored signed distance at ``points`` (..., 3), clamped to the box (m)."""
+        p = np.asarray(points, dtype=np.float64)
+        f = (p.reshape(-1, 3) - self._origin) / self._res
+        i0 = np.clip(np.floor(f).astype(np.int64), 0, self._n - 2)
+        w = np.clip(f - i0, 0.0, 1.0)
+        out = np.zeros(len(f))
+        for c in np.ndindex(2, 2, 2):
+            wt = np.prod(np.where(c, w, 1 - w), axis=1)
+            out += wt * self.distance[i0[:, 0] + c[0], i0[:, 1] + c[1], i0[:, 2] + c[2]]
+        return out.reshape(p.shape[:-1])
+
     def sample(self, points, certified: bool = True) -> MapSample:
         """Distance, gradient and collision flag at ``points`` (..., 3) in the gate frame (m)."""
         p = np.asarray(points, dtype=np.float64)
