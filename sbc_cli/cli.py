@@ -228,6 +228,68 @@ def inflate_cmd(
         console.print(f"wrote [bold]{r.mesh_out}[/] (inflated gate surface)", highlight=False)
 
 
+# ----------------------------------------------------------------------------- filter options
+
+
+def _filter_config(gamma, radius_m, alpha_mps, noise_box_mps, noise_ball_mps, certified=True, dt_s=None):
+    """One FilterConfig from the shared filter options (same names and defaults as the config)."""
+    from .barrier import FilterConfig
+
+    return FilterConfig(
+        gamma_per_s=gamma, radius_m=radius_m, alpha_mps=alpha_mps,
+        noise_box_mps=None if noise_box_mps is None else tuple(_floats(noise_box_mps, 3, "--noise-box-mps")),
+        noise_ball_mps=noise_ball_mps, certified=certified, dt_s=dt_s,
+    )  # fmt: skip
+
+
+_GAMMA = typer.Option("--gamma", help="Class-K gain gamma (1/s).")
+_RADIUS = typer.Option("--radius-m", help="Safety radius R (m).")
+_ALPHA = typer.Option("--alpha-mps", help="Command bound |u| <= alpha (m/s).")
+_NBOX = typer.Option("--noise-box-mps", help="Process noise box half-widths dwx,dwy,dwz (m/s).")
+_NBALL = typer.Option("--noise-ball-mps", help="Process noise ball radius (m/s).")
+
+
+# ----------------------------------------------------------------------------- plot-field
+
+
+@app.command("plot-field")
+@handled
+def plot_field_cmd(
+    map_path: Annotated[Path, typer.Argument(help="Map (.h5).")],
+    out: Annotated[Path, typer.Option("-o", "--out", help="Figure (.png, .pdf or .svg).")] = Path("field.png"),
+    plane: Annotated[str, typer.Option("--plane", help="xy, yz, xz or both (xy over yz).")] = "both",
+    at_m: Annotated[float, typer.Option("--at-m", help="Offset of each plane along its normal (m).")] = 0.0,
+    step_m: Annotated[float, typer.Option("--step-m", help="Arrow spacing (m).")] = 0.25,
+    velocity: Annotated[float, typer.Option("--velocity", help="|u| of the sampled actions (m/s).")] = 1.0,
+    directions: Annotated[int, typer.Option("--directions", help="Sampled directions per position.")] = 32,
+    sphere: Annotated[bool, typer.Option("--sphere", help="Sample directions on the sphere, not in the plane.")] = False,
+    nominal: Annotated[
+        Optional[str], typer.Option("--nominal", help="Nominal command ux,uy,uz: draw it (red) and the filter's output.")
+    ] = None,
+    compare: Annotated[Optional[Path], typer.Option("--compare", help="A second map drawn beside, same colour scale.")] = None,
+    gamma: Annotated[float, _GAMMA] = 1.0,
+    radius_m: Annotated[float, _RADIUS] = 0.5,
+    alpha_mps: Annotated[float, _ALPHA] = 2.0,
+    noise_box_mps: Annotated[Optional[str], _NBOX] = None,
+    noise_ball_mps: Annotated[float, _NBALL] = 0.0,
+    dpi: Annotated[int, typer.Option("--dpi", help="Raster resolution.")] = 150,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite the output.")] = False,
+):
+    """Draw safe-action arrow fields over planes of a map, like the paper's Figs. 1 and 2."""
+    from .plotting import plot_field
+
+    config = _filter_config(gamma, radius_m, alpha_mps, noise_box_mps, noise_ball_mps)
+    r = plot_field(
+        map_path, out, plane=plane, at_m=at_m, step_m=step_m, velocity_mps=velocity, directions=directions,
+        sphere=sphere, config=config, nominal_mps=_floats(nominal, 3, "--nominal"), compare=compare, dpi=dpi,
+        force=force,
+    )  # fmt: skip
+    console.print(
+        f"wrote [bold]{r.path}[/]: {r.panels} panels, {r.positions} positions, {r.crosses} unsafe in every direction",
+        highlight=False,
+    )
+
+
 # ----------------------------------------------------------------------------- simulate
 
 

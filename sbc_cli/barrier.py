@@ -1,0 +1,400 @@
+"""The safety filter: barrier rows from a distance map, then the exact QP (paper eqs. 12-16).
+
+For a robot with single-integrator dynamics x' = u + w and one gate whose distance map
+gives d(x) (metres, a certified lower bound; -1 inside the obstacle) and its unit gradient
+g(x), the safety function is h = d^2 - R^2 and the barrier condition
+h' + gamma h >= 0 for every admissible noise w becomes one linear row in u::
+
+    2 d g.u >= -gamma (d^2 - R^2) + C + D
+
+with C = max_w (-2 d g.w) the worst case of the noise (box |w_i| <= dw_i:
+C = 2|d| sum_i |g_i| dw_i; ball |w| <= dw: C = 2|d| |g| dw) and D the optional
+discrete-time term (see ``sbc_rows``). One row per gate in view; the filter returns the
+command nearest the nominal one that satisfies every row and ||u|| <= alpha (``qp``).
+See docs/filter.md for the derivation and the guarantees.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import NamedTuple
+
+import numpy as np
+
+from .errors import InputError
+from .pose import GatePose, gate_from_world_points, world_from_gate_vectors
+from .qp import max_margin, solve_sbc_qp, solve_sbc_qp_1
+
+__all__ = [
+    "FilterStatus",
+    "FilterConfig",
+    "FilterResult",
+    "SafetyFilter",
+    "sbc_rows",
+    "noise_constant",
+]
+
+
+class FilterStatus(IntEnum):
+    """Outcome per state; the first three values equal those of ``qp.QPStatus``."""
+
+    UNMODIFIED = 0  # the nominal command satisfies every certificate and ||u|| <= alpha
+    MODIFIED = 1  # replaced by the nearest command that does
+    INFEASIBLE = 2  # no command in the ball satisfies all rows: max-margin command
+    COLLISION = 3  # the state is inside an obstacle (d = -1): escape command along grad
+
+
+def _finite_nonneg(name: str, value: float) -> float:
+    v = float(value)
+    if not math.isfinite(v) or v < 0:
+        raise InputError(f"{name} must be a finite number >= 0, got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Parameters of the safety filter, SI units throughout.
+
+    Attributes
+    ----------
+    gamma_per_s : float, default 1.0
+        Class-K gain gamma of h' >= -gamma h, 1/s, > 0. With ``dt_s`` set, gamma*dt <= 1.
+    radius_m : float, default 0.5
+        Safety buffer R: the safe set is d >= R, metres, >= 0.
+    alpha_mps : float, default 2.0
+        Bound on the command, ||u|| <= alpha, m/s, >= 0 (a moderate racing-drone speed;
+        set it to the policy's actual velocity limit).
+    noise_box_mps : tuple of 3 floats or None, default None
+        Process noise |w_i| <= dw_i per world axis, m/s.
+    noise_ball_mps : float, default 0.0
+        Process noise |w| <= dw, m/s. At most one of box and ball may be non-zero.
+    certified : bool, default True
+        Ask the map for certified lower bounds of the distance (``dmap.sample``).
+    dt_s : float or None, default None
+        Control period for the discrete-time form; None: continuous-time rows.
+    semiconvexity_per_m : float, default 0.0
+        kappa >= 0 in the assumed bound d(x + s) >= d(x) + g.s - kappa/2 |s|^2 over one step
+        (0 is exact for convex obstacles). Needs ``dt_s``.
+    """
+
+    gamma_per_s: float = 1.0
+    radius_m: float = 0.5
+    alpha_mps: float = 2.0
+    noise_box_mps: tuple[float, float, float] | None = None
+    noise_ball_mps: float = 0.0
+    certified: bool = True
+    dt_s: float | None = None
+    semiconvexity_per_m: float = 0.0
+
+    def __post_init__(self):
+        g = float(self.gamma_per_s)
+        if not math.isfinite(g) or g <= 0:
+            raise InputError(f"gamma_per_s must be a finite number > 0, got {self.gamma_per_s!r}")
+        _finite_nonneg("radius_m", self.radius_m)
+        _finite_nonneg("alpha_mps", self.alpha_mps)
+        ball = _finite_nonneg("noise_ball_mps", self.noise_ball_mps)
+        box = self.noise_box_mps
+        if box is not None:
+            try:
+                box = tuple(float(x) for x in box)
+            except (TypeError, ValueError):
+                raise InputError("noise_box_mps must be three numbers (m/s)") from None
+            if len(box) != 3:
+                raise InputError(f"noise_box_mps must have 3 entries, got {len(box)}")
+            for x in box:
+                _finite_nonneg("noise_box_mps entries", x)
+            if ball > 0 and any(box):
+                raise InputError("give either noise_box_mps or noise_ball_mps, not both")
+            object.__setattr__(self, "noise_box_mps", box)
+        if self.dt_s is not None:
+            dt = float(self.dt_s)
+            if not math.isfinite(dt) or dt <= 0:
+                raise InputError(f"dt_s must be a finite number > 0, got {self.dt_s!r}")
+            if g * dt > 1.0:
+                raise InputError(
+                    f"gamma_per_s * dt_s = {g * dt:g} > 1: the discrete-time guarantee "
+                    "h[k+1] >= (1 - gamma dt) h[k] needs gamma dt <= 1"
+                )
+        k = _finite_nonneg("semiconvexity_per_m", self.semiconvexity_per_m)
+        if k > 0 and self.dt_s is None:
+            raise InputError("semiconvexity_per_m > 0 needs dt_s (it is a per-step term)")
+        if not isinstance(self.certified, bool):
+            raise InputError("certified must be True or False")
+
+    @property
+    def noise_speed_mps(self) -> float:
+        """W = max |w| over the noise set: |dw| (box) or dw (ball), m/s."""
+        if self.noise_box_mps is not None and any(self.noise_box_mps):
+            return math.sqrt(sum(x * x for x in self.noise_box_mps))
+        return float(self.noise_ball_mps)
+
+    @property
+    def step_term_m2ps(self) -> float:
+        """D / d = kappa dt (alpha + W)^2 of the discrete-time row, m/s (0 if continuous)."""
+        if self.dt_s is None or self.semiconvexity_per_m == 0:
+            return 0.0
+        v = self.alpha_mps + self.noise_speed_mps
+        return self.semiconvexity_per_m * self.dt_s * v * v
+
+
+def noise_constant(d, grad, config: FilterConfig) -> np.ndarray:
+    """C = max_w -2 d g.w: box 2|d| sum_i |g_i| dw_i, ball 2|d| |g| dw; d (...,), grad (..., 3) -> (...,)."""
+    d = np.asarray(d, dtype=float)
+    g = np.asarray(grad, dtype=float)
+    if config.noise_box_mps is not None and any(config.noise_box_mps):
+        w = np.abs(g) @ np.asarray(config.noise_box_mps)
+    elif config.noise_ball_mps > 0:
+        w = np.sqrt(np.einsum("...k,...k->...", g, g)) * config.noise_ball_mps
+    else:
+        return np.zeros(np.broadcast_shapes(d.shape, g.shape[:-1]))
+    return 2.0 * np.abs(d) * w
+
+
+def sbc_rows(d, grad, config: FilterConfig):
+    """Rows of 2 d g.u >= -gamma (d^2 - R^2) + C + kappa d dt (alpha + W)^2, as A u >= b.
+
+    Parameters
+    ----------
+    d : array_like, shape (N, m)
+        Distances, metres; must be >= 0 (collision entries, d < 0, give void rows
+        A = 0, b = 0 -- the caller must report them, as ``SafetyFilter`` does).
+    grad : array_like, shape (N, m, 3)
+        Unit gradients of d in the frame of u (world).
+    config : FilterConfig
+
+    Returns
+    -------
+    A : ndarray, shape (N, m, 3)
+        2 d g.
+    b : ndarray, shape (N, m)
+        -gamma (d^2 - R^2) + C + D, with C from ``noise_constant`` and D = 0 unless
+        ``config.dt_s`` and ``config.semiconvexity_per_m`` are set.
+
+    Raises
+    ------
+    InputError
+        On shape mismatch or NaN/inf.
+    """
+    d = np.asarray(d, dtype=float)
+    g = np.asarray(grad, dtype=float)
+    if g.shape != d.shape + (3,):
+        raise InputError(f"grad must have shape {d.shape + (3,)} to match d, got {g.shape}")
+    if not (np.isfinite(d).all() and np.isfinite(g).all()):
+        raise InputError("d or grad contains NaN or infinite values")
+    R = config.radius_m
+    ok = d >= 0
+    dd = np.where(ok, d, 0.0)
+    A = (2.0 * dd)[..., None] * g
+    b = -config.gamma_per_s * (dd * dd - R * R) + noise_constant(dd, g, config)
+    b = b + dd * config.step_term_m2ps
+    A = np.where(ok[..., None], A, 0.0)
+    b = np.where(ok, b, 0.0)
+    return A, b
+
+
+class FilterResult(NamedTuple):
+    """Output of ``SafetyFilter.filter`` for N states and G gates (``filter_one``: no N axis).
+
+    Attributes
+    ----------
+    u : ndarray (N, 3)
+        Safe command, world frame, m/s; ||u|| <= alpha.
+    modified : ndarray (N,) bool
+        u differs from the nominal command (status != UNMODIFIED).
+    feasible : ndarray (N,) bool
+        Every certificate row holds (status UNMODIFIED or MODIFIED).
+    status : ndarray (N,) int8
+        ``FilterStatus`` values.
+    margin : ndarray (N,)
+        min over rows of a_i.u - b_i (slack of the certificate, m^2/s, >= -tolerance when
+        feasible); +inf with no row (no gate in the map), -inf in collision.
+    d : ndarray (N, G)
+        Map distance per gate, metres (-1 in collision or contact; outside the map's box
+        the map's conservative bound; NaN for a gate not in view).
+    grad : ndarray (N, G, 3)
+        Unit gradient of d per gate, world frame.
+    h : ndarray (N, G)
+        d^2 - R^2, m^2 (-inf in collision, NaN for a gate not in view).
+    """
+
+    u: np.ndarray
+    modified: np.ndarray
+    feasible: np.ndarray
+    status: np.ndarray
+    margin: np.ndarray
+    d: np.ndarray
+    grad: np.ndarray
+    h: np.ndarray
+
+
+class SafetyFilter:
+    """Minimal modification of nominal commands so that every gate's certificate holds.
+
+    Parameters
+    ----------
+    dmap : object
+        Distance map with ``sample(points_gate (..., 3), certified: bool) -> MapSample``
+        (fields distance (...,) [-1 in collision, else a lower bound >= 0], gradient
+        (..., 3) unit in the gate frame, collision (...,) bool, in_map (...,) bool).
+    config : FilterConfig, optional
+
+    Notes
+    -----
+    Every gate in view is sampled at the robot position expressed in that gate's frame;
+    the gradient is rotated back to the world. Outside the map's box the map's documented
+    conservative value is used (a lower bound of the true distance), so a gate always
+    gives a row while it is in view. A state in collision with any gate (map collision flag, or d <= 0:
+    contact, where the row 2 d g = 0 cannot act) gets status COLLISION and the
+    command argmax_{|u| <= alpha} min_j g_j.u over the colliding gates j (alpha g/|g| for
+    one gate; u = 0 if every such gradient is zero).
+    """
+
+    def __init__(self, dmap, config: FilterConfig | None = None):
+        if not callable(getattr(dmap, "sample", None)):
+            raise InputError("dmap must have a sample(points_gate, certified=...) method")
+        self.dmap = dmap
+        self.config = FilterConfig() if config is None else config
+
+    def _sample(self, position_world, gate_poses):
+        """d (N, G), grad_world (N, G, 3), collision (N, G), in_map (N, G)."""
+        N = position_world.shape[0]
+        G = len(gate_poses)
+        d = np.full((N, G), np.nan)
+        grad = np.zeros((N, G, 3))
+        coll = np.zeros((N, G), dtype=bool)
+        inmap = np.zeros((N, G), dtype=bool)
+        for j, pose in enumerate(gate_poses):  # loop over gates, never over states
+            if not isinstance(pose, GatePose):
+                raise InputError(f"gate_poses[{j}] is not a GatePose")
+            p_gate = np.broadcast_to(gate_from_world_points(position_world, pose), (N, 3))
+            s = self.dmap.sample(p_gate, certified=self.config.certified)
+            inm = np.broadcast_to(np.asarray(s.in_map, dtype=bool), (N,))
+            col = np.broadcast_to(np.asarray(s.collision, dtype=bool), (N,)) & inm
+            dist = np.broadcast_to(np.asarray(s.distance, dtype=float), (N,))
+            g = world_from_gate_vectors(np.broadcast_to(np.asarray(s.gradient, dtype=float), (N, 3)), pose)
+            inmap[:, j] = inm
+            # contact (d == 0) is treated as collision: no row can push out along 2 d g = 0
+            col = col | (inm & (dist <= 0))
+            coll[:, j] = col
+            d[:, j] = np.where(col, -1.0, dist)
+            grad[:, j] = g
+        return d, grad, coll, inmap
+
+    def filter(self, position_world, u_nominal_world, gate_poses: Sequence[GatePose], active=None) -> FilterResult:
+        """Filter N states at once.
+
+        Parameters
+        ----------
+        position_world : array_like, shape (N, 3)
+            Robot positions, world frame, metres.
+        u_nominal_world : array_like, shape (N, 3)
+            Nominal commands, world frame, m/s.
+        gate_poses : sequence of GatePose, length G >= 0
+            One per gate in view; each single (shape ()) or batched with batch shape (N,)
+            (one estimate per state, e.g. a replayed log).
+        active : array_like of bool, shape (N, G), optional
+            Which gates are in view at each state (default: all). An inactive gate gives
+            no row and no collision at that state (a replayed log whose estimate of that
+            gate is stale).
+
+        Returns
+        -------
+        FilterResult
+        """
+        x = np.asarray(position_world, dtype=float)
+        u0 = np.asarray(u_nominal_world, dtype=float)
+        if x.ndim != 2 or x.shape[1] != 3:
+            raise InputError(f"position_world must have shape (N, 3), got {x.shape}")
+        if u0.shape != x.shape:
+            raise InputError(f"u_nominal_world must have shape {x.shape}, got {u0.shape}")
+        if not (np.isfinite(x).all() and np.isfinite(u0).all()):
+            raise InputError("position_world or u_nominal_world contains NaN or infinite values")
+        cfg = self.config
+        N, G = x.shape[0], len(gate_poses)
+        d, grad, coll, inmap = self._sample(x, gate_poses)
+        if active is not None:
+            act = np.asarray(active, dtype=bool)
+            if act.shape != (N, G):
+                raise InputError(f"active must have shape {(N, G)}, got {act.shape}")
+            coll = coll & act
+            d = np.where(act, d, np.nan)
+        else:
+            act = np.ones((N, G), dtype=bool)
+        rowok = act & ~coll
+        A, b = sbc_rows(np.where(rowok, d, 0.0), grad, cfg)
+        A[~rowok] = 0.0  # void rows (0 >= 0) for gates not in view or in collision
+        b[~rowok] = 0.0
+        u, qst = solve_sbc_qp(A, b, u0, cfg.alpha_mps)
+        status = qst.astype(np.int8)
+        incoll = coll.any(axis=1)
+        if incoll.any():
+            ga = np.where(coll[incoll][..., None], grad[incoll], 0.0)
+            u[incoll] = max_margin(ga, np.zeros(ga.shape[:2]), cfg.alpha_mps)
+            status[incoll] = FilterStatus.COLLISION
+        slack = np.einsum("ngk,nk->ng", A, u) - b
+        margin = np.where(rowok, slack, np.inf).min(axis=1) if G else np.full(N, np.inf)
+        margin[incoll] = -np.inf
+        R = cfg.radius_m
+        h = np.where(coll, -np.inf, d * d - R * R)
+        return FilterResult(
+            u=u,
+            modified=status != FilterStatus.UNMODIFIED,
+            feasible=(status == FilterStatus.UNMODIFIED) | (status == FilterStatus.MODIFIED),
+            status=status,
+            margin=margin,
+            d=d,
+            grad=grad,
+            h=h,
+        )
+
+    def filter_one(self, position_world, u_nominal_world, gate_poses: Sequence[GatePose]) -> FilterResult:
+        """One state: like ``filter`` with N = 1 and the N axis dropped.
+
+        With a single unbatched gate pose the row is solved by ``qp.solve_sbc_qp_1`` in
+        plain floats (the map sample and two 3-vector transforms dominate the cost).
+        """
+        if len(gate_poses) != 1 or gate_poses[0].batch_shape != ():
+            r = self.filter(np.reshape(position_world, (1, 3)), np.reshape(u_nominal_world, (1, 3)), gate_poses)
+            return FilterResult(*(f[0] for f in r))
+        cfg = self.config
+        pose = gate_poses[0]
+        x = np.asarray(position_world, dtype=float).reshape(3)
+        u0 = np.asarray(u_nominal_world, dtype=float).reshape(3)
+        if not (np.isfinite(x).all() and np.isfinite(u0).all()):
+            raise InputError("position_world or u_nominal_world contains NaN or infinite values")
+        s = self.dmap.sample(gate_from_world_points(x, pose), certified=cfg.certified)
+        inm = bool(s.in_map)
+        col = inm and (bool(s.collision) or float(s.distance) <= 0)
+        g = world_from_gate_vectors(np.asarray(s.gradient, dtype=float).reshape(3), pose)
+        R = cfg.radius_m
+        if col:
+            d, h = -1.0, -math.inf
+        else:
+            d = float(s.distance)
+            h = d * d - R * R
+        if col:
+            gn = math.sqrt(float(g @ g))
+            u = g * (cfg.alpha_mps / gn) if gn > 0 else np.zeros(3)
+            st, margin = FilterStatus.COLLISION, -math.inf
+        else:
+            A, b = sbc_rows(np.array([d]), g[None], cfg)
+            a = (float(A[0, 0]), float(A[0, 1]), float(A[0, 2]))
+            bb = float(b[0])
+            ut, qs = solve_sbc_qp_1(a, bb, (float(u0[0]), float(u0[1]), float(u0[2])), cfg.alpha_mps)
+            u = np.array(ut)
+            st = FilterStatus(int(qs))
+            margin = a[0] * ut[0] + a[1] * ut[1] + a[2] * ut[2] - bb
+        return FilterResult(
+            u=u,
+            modified=np.bool_(st != FilterStatus.UNMODIFIED),
+            feasible=np.bool_(st in (FilterStatus.UNMODIFIED, FilterStatus.MODIFIED)),
+            status=np.int8(st),
+            margin=np.float64(margin),
+            d=np.array([d]),
+            grad=g[None].copy(),
+            h=np.array([h]),
+        )
+

@@ -1,0 +1,310 @@
+"""The exact QP solver: KKT conditions, agreement with clarabel, fallback, fast path."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+from scipy.optimize import nnls
+
+from sbc_cli.errors import InputError
+from sbc_cli.qp import QPStatus, max_margin, solve_sbc_qp, solve_sbc_qp_1
+
+clarabel = pytest.importorskip("clarabel")
+import scipy.sparse as sp  # noqa: E402
+
+KKT_TOL = 1e-9
+
+
+def kkt_residual(A, b, u0, alpha, u):
+    """Largest violation of: primal feasibility, stationarity u - u0 = sum lam a - mu u with
+    lam, mu >= 0 (NNLS over the near-active constraints), complementary slackness."""
+    r = A @ u - b if len(b) else np.zeros(0)
+    nu = np.linalg.norm(u)
+    prim = max([0.0, nu - alpha] + ([-r.min()] if len(b) else []))
+    act = [i for i in range(len(b)) if r[i] <= 1e-10 * (1 + np.linalg.norm(A[i]))]
+    cols = [A[i] for i in act]
+    ball = nu >= alpha - 1e-10
+    if ball:
+        cols.append(-u)
+    g = u - u0
+    if not cols:
+        return max(prim, np.abs(g).max())
+    lam, res = nnls(np.array(cols).T, g)
+    comp = max([abs(lam[j] * r[i]) for j, i in enumerate(act)] + [0.0])
+    if ball:
+        comp = max(comp, abs(lam[-1] * (nu * nu - alpha * alpha)))
+    return max(prim, res, comp)
+
+
+def clarabel_qp(A, b, u0, alpha):
+    """Reference: the same problem in clarabel's SOC form; -> (u, solved?)."""
+    m = len(b)
+    Ac = np.vstack([-A.reshape(m, 3), np.zeros((1, 3)), -np.eye(3)])
+    bc = np.concatenate([-b, [alpha], np.zeros(3)])
+    cones = ([clarabel.NonnegativeConeT(m)] if m else []) + [clarabel.SecondOrderConeT(4)]
+    s = clarabel.DefaultSettings()
+    s.verbose = False
+    s.tol_gap_abs = s.tol_gap_rel = s.tol_feas = 1e-12
+    solver = clarabel.DefaultSolver(sp.csc_matrix(2 * np.eye(3)), -2 * u0, sp.csc_matrix(Ac), bc, cones, s)
+    r = solver.solve()
+    return np.array(r.x), str(r.status)
+
+
+def random_problems(seed, N, m):
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(N, m, 3))
+    b = rng.normal(size=(N, m))
+    u0 = 2 * rng.normal(size=(N, 3))
+    alpha = rng.uniform(0.2, 2.0, size=N)
+    return A, b, u0, alpha
+
+
+def nearly_parallel(A):
+    """Two non-zero rows within ~1e-9 rad of (anti)parallel, but not exactly: qp's limit."""
+    nr = np.linalg.norm(A, axis=1)
+    n = A[nr > 0] / nr[nr > 0, None]
+    for i in range(len(n)):
+        for j in range(i):
+            s2 = np.sum(np.cross(n[i], n[j]) ** 2)
+            if 0 < s2 < 1e-18:
+                return True
+    return False
+
+
+floats = st.floats(-3, 3, allow_nan=False, allow_infinity=False)
+
+
+@st.composite
+def problems(draw):
+    m = draw(st.integers(0, 5))
+    A = np.array(draw(st.lists(floats, min_size=3 * m, max_size=3 * m))).reshape(1, m, 3)
+    b = np.array(draw(st.lists(floats, min_size=m, max_size=m))).reshape(1, m)
+    u0 = np.array(draw(st.lists(floats, min_size=3, max_size=3))).reshape(1, 3)
+    alpha = draw(st.floats(0.05, 3.0))
+    return A, b, u0, alpha
+
+
+@settings(max_examples=400, deadline=None)
+@given(problems())
+def test_kkt_hypothesis(p):
+    A, b, u0, alpha = p
+    assume(not nearly_parallel(A[0]))  # documented limit of qp: see DEGEN_TOL
+    u, status = solve_sbc_qp(A, b, u0, alpha)
+    assert np.linalg.norm(u[0]) <= alpha * (1 + 1e-15)
+    if status[0] != QPStatus.INFEASIBLE and kkt_residual(A[0], b[0], u0[0], alpha, u[0]) > KKT_TOL:
+        # no KKT multipliers exist when the feasible set has no interior (a plane tangent to
+        # the ball): then u must be feasible and no worse than the optimum of a relaxation
+        assert (A[0] @ u[0] - b[0] >= -1e-9).all()
+        ur, sr = solve_sbc_qp(A, b - 1e-9, u0, alpha * (1 + 1e-9))
+        assert sr[0] != QPStatus.INFEASIBLE
+        assert kkt_residual(A[0], b[0] - 1e-9, u0[0], alpha * (1 + 1e-9), ur[0]) <= KKT_TOL
+        assert np.sum((u[0] - u0[0]) ** 2) <= np.sum((ur[0] - u0[0]) ** 2) + 1e-3
+
+
+@pytest.mark.parametrize("m", [1, 2, 3, 4, 6])
+def test_kkt_random_batch(m):
+    A, b, u0, alpha = random_problems(m, 3000, m)
+    u, status = solve_sbc_qp(A, b, u0, alpha)
+    assert (status != QPStatus.INFEASIBLE).sum() > 300
+    worst = max(
+        kkt_residual(A[k], b[k], u0[k], alpha[k], u[k]) for k in range(len(b)) if status[k] != QPStatus.INFEASIBLE
+    )
+    assert worst <= KKT_TOL
+
+
+@pytest.mark.parametrize("m", [0, 1, 2, 3, 5])
+def test_agrees_with_clarabel(m):
+    A, b, u0, alpha = random_problems(10 + m, 300, m)
+    u, status = solve_sbc_qp(A, b, u0, alpha)
+    for k in range(len(b)):
+        x, cs = clarabel_qp(A[k], b[k], u0[k], alpha[k])
+        if cs == "Solved":
+            assert status[k] != QPStatus.INFEASIBLE
+            np.testing.assert_allclose(u[k], x, atol=1e-5)
+        elif cs == "PrimalInfeasible":
+            assert status[k] == QPStatus.INFEASIBLE
+
+
+def test_output_feasible_whenever_problem_feasible():
+    # feasible by construction: a point strictly inside satisfies every row
+    rng = np.random.default_rng(3)
+    N, m = 5000, 4
+    inner = rng.normal(size=(N, 3))
+    inner *= (rng.uniform(0, 1, N) / np.linalg.norm(inner, axis=1))[:, None]
+    A = rng.normal(size=(N, m, 3))
+    b = np.einsum("nmk,nk->nm", A, inner) - rng.uniform(0, 0.5, size=(N, m))
+    u0 = 3 * rng.normal(size=(N, 3))
+    u, status = solve_sbc_qp(A, b, u0, 1.0)
+    assert (status != QPStatus.INFEASIBLE).all()
+    assert (np.einsum("nmk,nk->nm", A, u) - b >= -1e-9).all()
+    assert (np.linalg.norm(u, axis=1) <= 1.0 + 1e-15).all()
+
+
+def test_unmodified_is_bit_identical():
+    u0 = np.array([[0.3, -0.2, 0.1]])
+    u, status = solve_sbc_qp(np.array([[[1.0, 0, 0], [0, 1.0, 0]]]), np.array([[-1.0, -1.0]]), u0, 2.0)
+    assert status[0] == QPStatus.UNMODIFIED and (u == u0).all()
+
+
+def test_m_zero_is_ball_projection():
+    u0 = np.array([[3.0, 4.0, 0.0], [0.1, 0.0, 0.0]])
+    u, status = solve_sbc_qp(np.zeros((2, 0, 3)), np.zeros((2, 0)), u0, 1.0)
+    np.testing.assert_allclose(u, [[0.6, 0.8, 0.0], [0.1, 0.0, 0.0]])
+    assert list(status) == [QPStatus.MODIFIED, QPStatus.UNMODIFIED]
+
+
+def test_hand_made_cases():
+    a = np.array([[[1.0, 0.0, 0.0]]])
+    # halfspace projection: u_x >= 0.5 from u0 = (0, 0.3, 0)
+    u, s = solve_sbc_qp(a, [[0.5]], [[0.0, 0.3, 0.0]], 2.0)
+    np.testing.assert_allclose(u[0], [0.5, 0.3, 0.0])
+    assert s[0] == QPStatus.MODIFIED
+    # ball projection satisfies the row
+    u, s = solve_sbc_qp(a, [[-1.0]], [[0.0, 4.0, 0.0]], 2.0)
+    np.testing.assert_allclose(u[0], [0.0, 2.0, 0.0])
+    # circle: u_x >= 1.2, |u| <= 2, u0 = (0, 3, 0): u = (1.2, 1.6, 0)
+    u, s = solve_sbc_qp(a, [[1.2]], [[0.0, 3.0, 0.0]], 2.0)
+    np.testing.assert_allclose(u[0], [1.2, 1.6, 0.0], atol=1e-14)
+    # infeasible: u_x >= 3 with |u| <= 2: max margin alpha a/|a|
+    u, s = solve_sbc_qp(2 * a, [[6.0]], [[0.0, 1.0, 0.0]], 2.0)
+    np.testing.assert_allclose(u[0], [2.0, 0.0, 0.0])
+    assert s[0] == QPStatus.INFEASIBLE
+    # two planes and the sphere: u_x >= 1, u_y >= 1, |u| <= 2, u0 = (0, 0, 5) -> (1, 1, sqrt 2)
+    A2 = np.array([[[1.0, 0, 0], [0, 1.0, 0]]])
+    u, s = solve_sbc_qp(A2, [[1.0, 1.0]], [[0.0, 0.0, 5.0]], 2.0)
+    np.testing.assert_allclose(u[0], [1.0, 1.0, math.sqrt(2)], atol=1e-14)
+    # three planes: the vertex (0.5, 0.5, 0.5)
+    A3 = np.eye(3)[None]
+    u, s = solve_sbc_qp(A3, [[0.5, 0.5, 0.5]], [[-1.0, -1.0, -1.0]], 2.0)
+    np.testing.assert_allclose(u[0], [0.5, 0.5, 0.5], atol=1e-14)
+
+
+def test_degenerate_rows():
+    # zero row: feasible iff b <= 0
+    z = np.zeros((1, 1, 3))
+    u, s = solve_sbc_qp(z, [[-1.0]], [[0.1, 0, 0]], 1.0)
+    assert s[0] == QPStatus.UNMODIFIED
+    u, s = solve_sbc_qp(z, [[1.0]], [[0.1, 0, 0]], 1.0)
+    assert s[0] == QPStatus.INFEASIBLE and np.allclose(u[0], [0.1, 0, 0])
+    A = np.array([[[0, 0, 0], [1.0, 0, 0]]])
+    u, s = solve_sbc_qp(A, [[1.0, 0.5]], [[0.0, 0, 0]], 1.0)
+    assert s[0] == QPStatus.INFEASIBLE and np.allclose(u[0], [1.0, 0, 0])  # max margin of the other row
+    # duplicate and parallel rows
+    A = np.array([[[1.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0]]])
+    u, s = solve_sbc_qp(A, [[0.5, 0.5, 0.6]], [[0.0, 0.2, 0.0]], 1.0)
+    np.testing.assert_allclose(u[0], [0.5, 0.2, 0.0], atol=1e-14)
+    # opposite rows: a slab 0.2 <= u_x <= 0.4
+    A = np.array([[[1.0, 0, 0], [-1.0, 0, 0]]])
+    u, s = solve_sbc_qp(A, [[0.2, -0.4]], [[1.0, 0.0, 0.0]], 1.0)
+    np.testing.assert_allclose(u[0], [0.4, 0.0, 0.0], atol=1e-14)
+    # nearly parallel rows
+    A = np.array([[[1.0, 0, 0], [1.0, 1e-9, 0]]])
+    u, s = solve_sbc_qp(A, [[0.5, 0.5]], [[0.0, 0.3, 0.0]], 1.0)
+    assert s[0] != QPStatus.INFEASIBLE
+    assert kkt_residual(A[0], np.array([0.5, 0.5]), np.array([0.0, 0.3, 0.0]), 1.0, u[0]) <= KKT_TOL
+    # tangent plane: the feasible set is the single point (1, 0, 0)
+    u, s = solve_sbc_qp(np.array([[[1.0, 0, 0], [0, 1.0, 0]]]), [[1.0, -5.0]], [[0.0, 1.0, 0.0]], 1.0)
+    assert s[0] != QPStatus.INFEASIBLE and np.allclose(u[0], [1.0, 0, 0], atol=1e-7)
+
+
+def test_circle_axis_tie_is_consistent():
+    # u0 on the circle's axis is never optimal, but the formula must still give a circle point
+    u, s = solve_sbc_qp_1((0.0, 0.0, 1.0), 0.6, (0.0, 0.0, 0.6), 1.0)
+    assert s == QPStatus.UNMODIFIED
+    ub, sb = solve_sbc_qp(np.array([[[0.0, 0, 1.0]]]), [[0.6]], [[0.0, 0.0, 0.6]], 1.0)
+    assert sb[0] == s
+
+
+def test_infeasible_fallback_is_max_margin():
+    rng = np.random.default_rng(7)
+    N, m = 400, 3
+    A = rng.normal(size=(N, m, 3))
+    b = np.abs(rng.normal(size=(N, m))) + 2.5 * np.linalg.norm(A, axis=2)  # beyond the ball
+    u, status = solve_sbc_qp(A, b, rng.normal(size=(N, 3)), 1.0)
+    assert (status == QPStatus.INFEASIBLE).all()
+    np.testing.assert_allclose(u, max_margin(A, b, 1.0))
+    assert not (np.linalg.norm(u, axis=1) == 0).any()  # never a silent zero
+    for k in range(40):  # reference: maximise t s.t. n.u - t >= beta, |u| <= 1 in clarabel
+        nr = np.linalg.norm(A[k], axis=1)
+        n, beta = A[k] / nr[:, None], b[k] / nr
+        Ac = np.vstack([np.hstack([-n, np.ones((m, 1))]), np.zeros((1, 4)), np.hstack([-np.eye(3), np.zeros((3, 1))])])
+        s = clarabel.DefaultSettings()
+        s.verbose = False
+        cones = [clarabel.NonnegativeConeT(m), clarabel.SecondOrderConeT(4)]
+        bc = np.concatenate([-beta, [1.0], np.zeros(3)])
+        q = np.array([0, 0, 0, -1.0])
+        r = clarabel.DefaultSolver(sp.csc_matrix((4, 4)), q, sp.csc_matrix(Ac), bc, cones, s).solve()
+        assert (n @ u[k] - beta).min() >= -r.obj_val - 1e-7
+
+
+def test_single_row_max_margin():
+    u = max_margin(np.array([[[0.0, 3.0, 4.0]]]), np.array([[100.0]]), 2.0)
+    np.testing.assert_allclose(u[0], [0.0, 1.2, 1.6])
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(floats, min_size=3, max_size=3),
+    floats,
+    st.lists(floats, min_size=3, max_size=3),
+    st.floats(0.0, 3.0),
+)
+def test_scalar_path_equals_batched(a, b, u0, alpha):
+    us, ss = solve_sbc_qp_1(tuple(a), b, tuple(u0), alpha)
+    ub, sb = solve_sbc_qp(np.array(a).reshape(1, 1, 3), [[b]], np.array(u0).reshape(1, 3), alpha)
+    assert int(ss) == int(sb[0])
+    np.testing.assert_allclose(us, ub[0], atol=1e-12)
+
+
+def test_scalar_path_random_bulk():
+    A, b, u0, alpha = random_problems(11, 3000, 1)
+    ub, sb = solve_sbc_qp(A, b, u0, alpha)
+    for k in range(len(b)):
+        us, ss = solve_sbc_qp_1(tuple(A[k, 0]), b[k, 0], tuple(u0[k]), alpha[k])
+        assert int(ss) == int(sb[k])
+        np.testing.assert_allclose(us, ub[k], atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        (np.zeros((2, 1, 3)), np.zeros((2, 1)), np.zeros((3, 3)), 1.0),  # N mismatch
+        (np.zeros((2, 1, 2)), np.zeros((2, 1)), np.zeros((2, 3)), 1.0),  # not 3-D
+        (np.zeros((2, 1, 3)), np.zeros((2, 2)), np.zeros((2, 3)), 1.0),  # b shape
+        (np.zeros((2, 1, 3)), np.zeros((2, 1)), np.zeros((2, 3)), [1.0, 2.0, 3.0]),  # alpha
+        (np.zeros((2, 1, 3)), np.full((2, 1), np.nan), np.zeros((2, 3)), 1.0),
+        (np.zeros((2, 1, 3)), np.zeros((2, 1)), np.zeros((2, 3)), -1.0),
+    ],
+)
+def test_validation(args):
+    with pytest.raises(InputError):
+        solve_sbc_qp(*args)
+
+
+def test_scalar_validation():
+    with pytest.raises(InputError):
+        solve_sbc_qp_1((1.0, 0.0, float("nan")), 0.0, (0.0, 0.0, 0.0), 1.0)
+    with pytest.raises(InputError):
+        solve_sbc_qp_1((1.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0), -1.0)
+    # huge finite rows overflow the one-call check but are accepted and scaled exactly
+    u, s = solve_sbc_qp_1((1e308, 1e308, 0.0), 1e308, (0.0, 0.0, 0.0), 1.0)
+    assert s == QPStatus.MODIFIED
+    np.testing.assert_allclose(u, [0.5, 0.5, 0.0])
+    ub, sb = solve_sbc_qp(np.array([[[1e308, 1e308, 0.0]]]), [[1e308]], [[0.0, 0.0, 0.0]], 1.0)
+    np.testing.assert_allclose(ub[0], u)
+    ub, sb = solve_sbc_qp(np.array([[[1e-320, 0, 0.0], [0, 1.0, 0]]]), [[1e-320, -1]], [[0.0, 0.0, 0.0]], 1.0)
+    np.testing.assert_allclose(ub[0], [1.0, 0, 0])  # a subnormal row is still a row
+
+
+def test_inputs_are_not_modified():
+    for m in (1, 3):
+        A = np.full((1, m, 3), 2.0)
+        b = np.ones((1, m))
+        u0 = np.array([[0.0, 0.0, -1.0]])
+        A0, b0, u00 = A.copy(), b.copy(), u0.copy()
+        solve_sbc_qp(A, b, u0, 1.0)
+        assert (A == A0).all() and (b == b0).all() and (u0 == u00).all()
