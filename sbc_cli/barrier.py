@@ -60,13 +60,16 @@ class FilterConfig:
 
     Attributes
     ----------
-    gamma_per_s : float, default 1.0
-        Class-K gain gamma of h' >= -gamma h, 1/s, > 0. With ``dt_s`` set, gamma*dt <= 1.
-    radius_m : float, default 0.5
-        Safety buffer R: the safe set is d >= R, metres, >= 0.
-    alpha_mps : float, default 2.0
-        Bound on the command, ||u|| <= alpha, m/s, >= 0 (a moderate racing-drone speed;
-        set it to the policy's actual velocity limit).
+    gamma_per_s : float, default 10.0
+        Class-K gain gamma of h' >= -gamma h, 1/s, > 0 (the paper takes gamma >> 0; at
+        10/s a drone may close on a bar at up to gamma (d^2 - R^2) / (2 d), about 3 m/s
+        at d = 1 m). With ``dt_s`` set, gamma*dt <= 1.
+    radius_m : float, default 0.3
+        Safety buffer R: the safe set is d >= R, metres, >= 0 (about a small racing
+        drone's radius; the gate's 1.5 m opening keeps 0.9 m of free width).
+    alpha_mps : float, default 5.0
+        Bound on the command, ||u|| <= alpha, m/s, >= 0 (a racing-drone speed; set it to
+        the policy's actual velocity limit, or every faster command counts as modified).
     noise_box_mps : tuple of 3 floats or None, default None
         Process noise |w_i| <= dw_i per world axis, m/s.
     noise_ball_mps : float, default 0.0
@@ -80,9 +83,9 @@ class FilterConfig:
         (0 is exact for convex obstacles). Needs ``dt_s``.
     """
 
-    gamma_per_s: float = 1.0
-    radius_m: float = 0.5
-    alpha_mps: float = 2.0
+    gamma_per_s: float = 10.0
+    radius_m: float = 0.3
+    alpha_mps: float = 5.0
     noise_box_mps: tuple[float, float, float] | None = None
     noise_ball_mps: float = 0.0
     certified: bool = True

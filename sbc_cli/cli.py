@@ -267,9 +267,9 @@ def plot_field_cmd(
         Optional[str], typer.Option("--nominal", help="Nominal command ux,uy,uz: draw it (red) and the filter's output.")
     ] = None,
     compare: Annotated[Optional[Path], typer.Option("--compare", help="A second map drawn beside, same colour scale.")] = None,
-    gamma: Annotated[float, _GAMMA] = 1.0,
-    radius_m: Annotated[float, _RADIUS] = 0.5,
-    alpha_mps: Annotated[float, _ALPHA] = 2.0,
+    gamma: Annotated[float, _GAMMA] = 10.0,
+    radius_m: Annotated[float, _RADIUS] = 0.3,
+    alpha_mps: Annotated[float, _ALPHA] = 5.0,
     noise_box_mps: Annotated[Optional[str], _NBOX] = None,
     noise_ball_mps: Annotated[float, _NBALL] = 0.0,
     dpi: Annotated[int, typer.Option("--dpi", help="Raster resolution.")] = 150,
@@ -288,6 +288,94 @@ def plot_field_cmd(
         f"wrote [bold]{r.path}[/]: {r.panels} panels, {r.positions} positions, {r.crosses} unsafe in every direction",
         highlight=False,
     )
+
+
+# ----------------------------------------------------------------------------- query
+
+
+@app.command("query")
+@handled
+def query_cmd(
+    map_path: Annotated[Path, typer.Argument(help="Map (.h5).")],
+    x: Annotated[float, typer.Argument(help="Robot position x (m, world frame).")],
+    y: Annotated[float, typer.Argument(help="y (m).")],
+    z: Annotated[float, typer.Argument(help="z (m).")],
+    nominal: Annotated[Optional[str], typer.Option("--nominal", help="Nominal command ux,uy,uz (m/s, world).")] = None,
+    gate_pose: Annotated[
+        Optional[str],
+        typer.Option("--gate-pose", help="Gate pose in the world: px,py,pz,yaw_deg or px,py,pz,qw,qx,qy,qz (default: identity)."),
+    ] = None,
+    gamma: Annotated[float, _GAMMA] = 10.0,
+    radius_m: Annotated[float, _RADIUS] = 0.3,
+    alpha_mps: Annotated[float, _ALPHA] = 5.0,
+    noise_box_mps: Annotated[Optional[str], _NBOX] = None,
+    noise_ball_mps: Annotated[float, _NBALL] = 0.0,
+    estimate: Annotated[bool, typer.Option("--estimate", help="Use the trilinear estimate, not the certified lower bound.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
+):
+    """Print d, grad, h, the certificate row and the filtered command at one position."""
+    from .query import query, render_query
+
+    config = _filter_config(gamma, radius_m, alpha_mps, noise_box_mps, noise_ball_mps, certified=not estimate)
+    info = query(map_path, (x, y, z), _floats(nominal, 3, "--nominal"), _floats(gate_pose, None, "--gate-pose"), config)
+    if as_json:
+        print(json.dumps(info, indent=2))
+    else:
+        render_query(info, console)
+
+
+# ----------------------------------------------------------------------------- replay
+
+
+@app.command("replay")
+@handled
+def replay_cmd(
+    logs: Annotated[list[Path], typer.Argument(help="Flight log(s) (.mcap).")],
+    map_path: Annotated[Path, typer.Option("--map", help="Map (.h5), usually the inflated one.")] = Path("maps/gate-inflated.h5"),
+    out: Annotated[Optional[Path], typer.Option("-o", "--out", help="Output log with safe commands (one log only).")] = None,
+    report: Annotated[Optional[Path], typer.Option("--report", help="Summary JSON (one log only).")] = None,
+    plot: Annotated[Optional[Path], typer.Option("--plot", help="Trajectory figure (.png/.pdf/.svg, one log only).")] = None,
+    out_dir: Annotated[
+        Optional[Path], typer.Option("--out-dir", help="With several logs: write <name>-safe.mcap and <name>-report.json here.")
+    ] = None,
+    pose_topic: Annotated[str, typer.Option("--pose-topic")] = "/drone/pose",
+    cmd_topic: Annotated[str, typer.Option("--cmd-topic")] = "/policy/cmd",
+    gate_topic: Annotated[str, typer.Option("--gate-topic")] = "/perception/gate",
+    truth_topic: Annotated[str, typer.Option("--truth-topic")] = "/truth/gates",
+    cmd_frame: Annotated[
+        Optional[str], typer.Option("--cmd-frame", help="Override the command frame: world or body.")
+    ] = None,
+    max_age_s: Annotated[float, typer.Option("--max-age-s", help="Staleness limit of poses and estimates (s).")] = 0.25,
+    body: Annotated[
+        Optional[str], typer.Option("--body", help="Drone body for the ground-truth check: box:SX,SY,SZ or sphere:R.")
+    ] = "sphere:0.25",
+    closed_loop: Annotated[bool, typer.Option("--closed-loop", help="Re-integrate the flight with the safe commands.")] = False,
+    jobs: Annotated[int, typer.Option("--jobs", help="Logs replayed in parallel.")] = 1,
+    gamma: Annotated[float, _GAMMA] = 10.0,
+    radius_m: Annotated[float, _RADIUS] = 0.3,
+    alpha_mps: Annotated[float, _ALPHA] = 5.0,
+    noise_box_mps: Annotated[Optional[str], _NBOX] = None,
+    noise_ball_mps: Annotated[float, _NBALL] = 0.0,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite outputs.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the report(s) as JSON.")] = False,
+):
+    """Replay logged flights through the safety filter: where it steps in, by how much, and how close each gate came."""
+    from .logs import LogTopics
+    from .replay import parse_body, render_reports, replay_many
+
+    config = _filter_config(gamma, radius_m, alpha_mps, noise_box_mps, noise_ball_mps)
+    topics = LogTopics(pose=pose_topic, command=cmd_topic, gate=gate_topic or None, truth=truth_topic or None)
+    reports = replay_many(
+        logs, map_path, out=out, report_path=report, plot_path=plot, out_dir=out_dir, topics=topics, config=config,
+        max_age_s=max_age_s, body=parse_body(body) if body else None, closed_loop=closed_loop, force=force,
+        cmd_frame=cmd_frame, jobs=jobs,
+    )  # fmt: skip
+    if as_json:
+        from dataclasses import asdict
+
+        print(json.dumps([asdict(r) for r in reports], indent=2, default=float))
+    else:
+        render_reports(reports, console)
 
 
 # ----------------------------------------------------------------------------- simulate

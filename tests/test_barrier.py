@@ -16,13 +16,23 @@ from sbc_cli.pose import GatePose
 from sbc_cli.qp import QPStatus
 
 
+
+# The expectations below were worked out for these parameters; pin them so that a change
+# of the library's defaults does not silently change what is tested.
+BASE = dict(gamma_per_s=1.0, radius_m=0.5, alpha_mps=2.0)
+
+
+def pinned(**kw):
+    return FilterConfig(**{**BASE, **kw})
+
+
 def test_status_values_match_qp():
     for s in QPStatus:
         assert int(FilterStatus[s.name]) == int(s)
 
 
 def test_rows_by_hand():
-    cfg = FilterConfig(gamma_per_s=2.0, radius_m=0.5)
+    cfg = pinned(gamma_per_s=2.0, radius_m=0.5)
     d = np.array([[1.5, 0.7]])
     g = np.array([[[1.0, 0, 0], [0, 0.6, 0.8]]])
     A, b = sbc_rows(d, g, cfg)
@@ -32,25 +42,25 @@ def test_rows_by_hand():
 
 def test_noise_constant_box_and_ball():
     g = np.array([0.6, -0.8, 0.0])
-    box = FilterConfig(noise_box_mps=(0.1, 0.2, 0.3))
+    box = pinned(noise_box_mps=(0.1, 0.2, 0.3))
     assert noise_constant(2.0, g, box) == pytest.approx(2 * 2.0 * (0.6 * 0.1 + 0.8 * 0.2))
-    ball = FilterConfig(noise_ball_mps=0.25)
+    ball = pinned(noise_ball_mps=0.25)
     assert noise_constant(2.0, g, ball) == pytest.approx(2 * 2.0 * 0.25)
-    assert noise_constant(2.0, g, FilterConfig()) == 0.0
+    assert noise_constant(2.0, g, pinned()) == 0.0
     # C is the worst case of -2 d g.w over the set: check against the box vertices
     verts = np.array(np.meshgrid(*[[-x, x] for x in (0.1, 0.2, 0.3)])).reshape(3, -1).T
     assert noise_constant(2.0, g, box) == pytest.approx((-2 * 2.0 * verts @ g).max())
     d = np.array([[1.0]])
-    _, b0 = sbc_rows(d, g[None, None], FilterConfig())
+    _, b0 = sbc_rows(d, g[None, None], pinned())
     _, b1 = sbc_rows(d, g[None, None], box)
     assert b1[0, 0] - b0[0, 0] == pytest.approx(noise_constant(1.0, g, box))
 
 
 def test_discrete_term():
-    cfg = FilterConfig(dt_s=0.05, semiconvexity_per_m=2.0, noise_ball_mps=0.5, alpha_mps=1.5)
+    cfg = pinned(dt_s=0.05, semiconvexity_per_m=2.0, noise_ball_mps=0.5, alpha_mps=1.5)
     assert cfg.step_term_m2ps == pytest.approx(2.0 * 0.05 * (1.5 + 0.5) ** 2)
     _, b = sbc_rows(np.array([[1.0]]), np.array([[[1.0, 0, 0]]]), cfg)
-    _, b0 = sbc_rows(np.array([[1.0]]), np.array([[[1.0, 0, 0]]]), FilterConfig(noise_ball_mps=0.5, alpha_mps=1.5))
+    _, b0 = sbc_rows(np.array([[1.0]]), np.array([[[1.0, 0, 0]]]), pinned(noise_ball_mps=0.5, alpha_mps=1.5))
     assert b[0, 0] - b0[0, 0] == pytest.approx(cfg.step_term_m2ps)
 
 
@@ -71,18 +81,18 @@ def test_discrete_term():
 )
 def test_config_validation(kw):
     with pytest.raises(InputError):
-        FilterConfig(**kw)
+        pinned(**kw)
 
 
 def test_rows_validation():
     with pytest.raises(InputError):
-        sbc_rows(np.ones((2, 1)), np.ones((2, 2, 3)), FilterConfig())
+        sbc_rows(np.ones((2, 1)), np.ones((2, 2, 3)), pinned())
     with pytest.raises(InputError):
-        sbc_rows(np.full((1, 1), np.nan), np.ones((1, 1, 3)), FilterConfig())
+        sbc_rows(np.full((1, 1), np.nan), np.ones((1, 1, 3)), pinned())
 
 
 def sphere_filter(**kw):
-    return SafetyFilter(SphereMap(radius_m=0.3), FilterConfig(**kw))
+    return SafetyFilter(SphereMap(radius_m=0.3), pinned(**kw))
 
 
 def test_into_obstacle_is_modified_tangent_is_not():
@@ -111,7 +121,7 @@ def test_collision_and_contact_push_out():
 
 def test_infeasible_between_two_gates():
     # two spheres 1.4 m apart, robot in the middle, strong noise: no command satisfies both
-    f = SafetyFilter(SphereMap(radius_m=0.3), FilterConfig(noise_ball_mps=1.9, alpha_mps=1.0))
+    f = SafetyFilter(SphereMap(radius_m=0.3), pinned(noise_ball_mps=1.9, alpha_mps=1.0))
     poses = [GatePose.from_yaw([0.7, 0.3, 0], 0.0), GatePose.from_yaw([-0.7, 0.3, 0], 0.0)]
     r = f.filter(np.zeros((1, 3)), np.array([[0.0, 1.0, 0.0]]), poses)
     assert r.status[0] == FilterStatus.INFEASIBLE and not r.feasible[0] and r.margin[0] < 0
@@ -127,7 +137,7 @@ def test_infeasible_between_two_gates():
 
 def test_out_of_map_uses_the_maps_conservative_value():
     # outside its extent the stand-in still answers with the exact (hence conservative) distance
-    f = SafetyFilter(SphereMap(radius_m=0.3, extent_m=5.0))
+    f = SafetyFilter(SphereMap(radius_m=0.3, extent_m=5.0), pinned())
     r = f.filter(np.array([[10.0, 0, 0]]), np.array([[-3.0, 0, 0]]), [GatePose.identity()])
     assert r.status[0] == FilterStatus.MODIFIED  # only the ball clips it, the row is slack
     np.testing.assert_allclose(r.u[0], [-2.0, 0, 0])
@@ -149,7 +159,7 @@ def test_inactive_gate_gives_no_row():
 
 def test_certified_flag_is_passed_to_the_map():
     m = SphereMap()
-    SafetyFilter(m, FilterConfig(certified=False)).filter(np.ones((2, 3)), np.zeros((2, 3)), [GatePose.identity()])
+    SafetyFilter(m, pinned(certified=False)).filter(np.ones((2, 3)), np.zeros((2, 3)), [GatePose.identity()])
     assert m.calls[-1] == ((2, 3), False)
 
 
@@ -164,7 +174,7 @@ def test_rotated_gate_gives_rotated_answer(yaw, px, py):
     Rz = pose.rotation
     # ball noise is isotropic, so the whole answer rotates with the gate (box noise is
     # aligned with the world axes and would not)
-    fb = SafetyFilter(box, FilterConfig(noise_ball_mps=0.1))
+    fb = SafetyFilter(box, pinned(noise_ball_mps=0.1))
     r0 = fb.filter(x, u0, [GatePose.identity()])
     r1 = fb.filter(x @ Rz.T + pose.position_m, u0 @ Rz.T, [pose])
     np.testing.assert_array_equal(r1.status, r0.status)
@@ -174,7 +184,7 @@ def test_rotated_gate_gives_rotated_answer(yaw, px, py):
 
 
 def test_batched_poses_and_filter_one():
-    f = SafetyFilter(BoxMap(), FilterConfig(noise_box_mps=(0.05, 0.05, 0.05)))
+    f = SafetyFilter(BoxMap(), pinned(noise_box_mps=(0.05, 0.05, 0.05)))
     rng = np.random.default_rng(1)
     N = 30
     x = rng.uniform(-2, 2, size=(N, 3))
@@ -216,7 +226,7 @@ def test_closed_loop_never_collides_and_h_obeys_the_bound():
     dt, gamma, R, alpha = 0.02, 20.0, 0.5, 2.0  # gamma dt = 0.4 <= 1
     dw = np.array([0.3, 0.3, 0.3])
     rho = 0.3  # sphere radius
-    cfg = FilterConfig(gamma_per_s=gamma, radius_m=R, alpha_mps=alpha, noise_box_mps=tuple(dw), dt_s=dt)
+    cfg = pinned(gamma_per_s=gamma, radius_m=R, alpha_mps=alpha, noise_box_mps=tuple(dw), dt_s=dt)
     f = SafetyFilter(SphereMap(radius_m=rho), cfg)
     gate = [GatePose.identity()]
     rng = np.random.default_rng(2024)

@@ -1,0 +1,443 @@
+"""``sbc replay``: a logged flight through the safety filter, offline.
+
+Time alignment: each command at time ``t`` is filtered against the latest drone pose
+and the latest estimate of each gate logged at or before ``t`` (the log's ``log_time``).
+A pose or estimate older than ``max_age_s`` (default 0.25 s) is stale: a command
+without a fresh pose is skipped and counted; a gate without a fresh estimate gives no
+row at that step. Gate estimates relative to the drone are placed in the world with
+the drone pose of the same step. Commands in the body frame are rotated to the world
+with the drone's orientation, filtered, and the safe command is written back in the
+frame (and message type) of the input.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError, LogError
+
+__all__ = ["BodyShape", "parse_body", "ReplayReport", "align", "replay_log", "truth_clearance"]
+
+
+@dataclass(frozen=True)
+class BodyShape:
+    """The drone's collision body for the ground-truth check: ``box`` (full sizes, m) or ``sphere`` (radius)."""
+
+    kind: str = "sphere"
+    size_m: tuple[float, ...] = (0.25,)
+
+
+def parse_body(text: str) -> BodyShape:
+    """``box:0.5,0.5,0.2`` or ``sphere:0.25`` -> BodyShape."""
+    kind, _, rest = text.partition(":")
+    try:
+        values = tuple(float(v) for v in rest.split(",") if v)
+    except ValueError:
+        raise InputError(f"--body {text!r}: sizes must be numbers") from None
+    if kind == "box" and len(values) == 3 and all(v > 0 and math.isfinite(v) for v in values):
+        return BodyShape("box", values)
+    if kind == "sphere" and len(values) == 1 and values[0] > 0 and math.isfinite(values[0]):
+        return BodyShape("sphere", values)
+    raise InputError(f"--body {text!r}: expected box:SX,SY,SZ or sphere:R with positive sizes (m)")
+
+
+def _quat_wxyz(q_xyzw: np.ndarray) -> np.ndarray:
+    return q_xyzw[..., [3, 0, 1, 2]]
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of (..., 4) wxyz quaternions."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def _latest(times: np.ndarray, query: np.ndarray, max_age_ns: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index of the latest ``times`` entry at or before each query, and whether it is fresh."""
+    idx = np.searchsorted(times, query, side="right") - 1
+    ok = idx >= 0
+    safe = np.maximum(idx, 0)
+    fresh = ok & (query - times[safe] <= max_age_ns) if len(times) else np.zeros(len(query), bool)
+    return safe, fresh
+
+
+@dataclass
+class Aligned:
+    """The log resampled at the command times (k steps, G gates)."""
+
+    time_ns: np.ndarray  # (k,)
+    position_m: np.ndarray  # (k, 3) world
+    quat_wxyz: np.ndarray  # (k, 4) body -> world
+    u_nominal_world: np.ndarray  # (k, 3)
+    gate_ids: np.ndarray  # (G,)
+    gate_position_m: np.ndarray  # (k, G, 3) world
+    gate_quat_wxyz: np.ndarray  # (k, G, 4) world
+    gate_active: np.ndarray  # (k, G) bool
+    stale_steps: int
+    cmd_index: np.ndarray  # (k,) index into the log's commands
+
+
+def align(flight, max_age_s: float = 0.25) -> Aligned:
+    """Resample poses and gate estimates at the command times (rule in the module docstring)."""
+    from .pose import rotation_from_quaternion
+
+    if not (math.isfinite(max_age_s) and max_age_s > 0):
+        raise InputError(f"--max-age-s must be > 0, got {max_age_s}")
+    age = int(round(max_age_s * 1e9))
+    tc = flight.cmd_time_ns
+    if len(tc) == 0:
+        raise LogError("log has no commands", flight.path)
+    if len(flight.pose_time_ns) == 0:
+        raise LogError("log has no drone poses", flight.path)
+    pi, fresh = _latest(flight.pose_time_ns, tc, age)
+    keep = np.flatnonzero(fresh)
+    if len(keep) == 0:
+        raise LogError(f"no command has a drone pose within {max_age_s:g} s before it", flight.path)
+    t = tc[keep]
+    x = flight.pose_position_m[pi[keep]]
+    q = _quat_wxyz(flight.pose_quat_xyzw[pi[keep]])
+    u = flight.cmd_velocity_mps[keep]
+    R = rotation_from_quaternion(q)
+    if flight.cmd_frame == "body":
+        u = np.einsum("kij,kj->ki", R, u)
+    ids = np.unique(flight.gate_id) if len(flight.gate_id) else np.zeros(0, np.int64)
+    k, G = len(t), len(ids)
+    gp = np.zeros((k, G, 3))
+    gq = np.tile([1.0, 0, 0, 0], (k, G, 1))
+    active = np.zeros((k, G), bool)
+    for j, gid in enumerate(ids):  # loop over gates, never over steps
+        sel = np.flatnonzero(flight.gate_id == gid)
+        gi, gf = _latest(flight.gate_time_ns[sel], t, age)
+        pos = flight.gate_position_m[sel][gi]
+        quat = _quat_wxyz(flight.gate_quat_xyzw[sel][gi])
+        if flight.gate_frame == "drone":
+            pos = x + np.einsum("kij,kj->ki", R, pos)
+            quat = _quat_mul(q, quat)
+        gp[:, j], gq[:, j], active[:, j] = pos, quat, gf
+    return Aligned(t, x, q, u, ids, gp, gq, active, int(len(tc) - len(keep)), keep)
+
+
+def truth_clearance(flight, body: BodyShape, gate_mesh=None) -> dict:
+    """Collisions and true clearance of the drone body against the true gates (python-fcl), at every logged pose.
+
+    Independent of any map: the gate mesh (default: the standard square gate) is placed
+    at each true gate pose. Long thin triangles are split first, because fcl's
+    mesh-to-shape distance is unreliable on them.
+    """
+    import fcl
+    import trimesh
+
+    from .mesh import square_gate
+
+    if not flight.has_truth:
+        return {}
+    obstacle = gate_mesh if gate_mesh is not None else square_gate()
+    v, f = trimesh.remesh.subdivide_to_size(obstacle.vertices, obstacle.faces, max_edge=0.25)
+    gates = []
+    for gid, pos, q in zip(flight.truth_gate_id, flight.truth_position_m, flight.truth_quat_xyzw):
+        bvh = fcl.BVHModel()
+        bvh.beginModel(len(v), len(f))
+        bvh.addSubModel(v, f)
+        bvh.endModel()
+        gates.append((int(gid), fcl.CollisionObject(bvh, fcl.Transform(_quat_wxyz(q), pos))))
+    shape = fcl.Box(*body.size_m) if body.kind == "box" else fcl.Sphere(body.size_m[0])
+    drone = fcl.CollisionObject(shape, fcl.Transform())
+    n = len(flight.pose_time_ns)
+    clearance = np.full((n, len(gates)), np.inf)
+    for i in range(n):  # fcl has no batched query
+        drone.setTransform(fcl.Transform(_quat_wxyz(flight.pose_quat_xyzw[i]), flight.pose_position_m[i]))
+        for j, (_, obj) in enumerate(gates):
+            res = fcl.DistanceResult()
+            clearance[i, j] = fcl.distance(drone, obj, fcl.DistanceRequest(), res)
+    hit = clearance <= 0
+    i_min = int(np.argmin(clearance.min(axis=1)))
+    return {
+        "collisions": int(hit.any(axis=1).sum()),
+        "collision_times_s": ((flight.pose_time_ns[hit.any(axis=1)] - flight.start_time_ns) / 1e9).round(3).tolist()[:50],
+        "min_clearance_m": float(max(clearance.min(), 0.0)),
+        "min_clearance_time_s": float((flight.pose_time_ns[i_min] - flight.start_time_ns) / 1e9),
+        "per_gate": {
+            str(gid): {"min_clearance_m": float(max(clearance[:, j].min(), 0.0)), "collisions": int(hit[:, j].sum())}
+            for j, (gid, _) in enumerate(gates)
+        },
+        "body": asdict(body),
+    }
+
+
+@dataclass
+class ReplayReport:
+    """The summary of one replay (also the ``--report`` JSON)."""
+
+    log: str
+    map: str
+    steps: int
+    modified_steps: int
+    modified_percent: float
+    infeasible_steps: int
+    collision_status_steps: int
+    skipped_stale_steps: int
+    skipped_nonfinite: dict
+    mean_correction_mps: float
+    max_correction_mps: float
+    min_distance_m: float | None
+    min_distance_time_s: float | None
+    min_h: float | None
+    min_h_time_s: float | None
+    per_gate: dict
+    truth: dict = field(default_factory=dict)
+    closed_loop: dict = field(default_factory=dict)
+    output: str | None = None
+    warnings: list = field(default_factory=list)
+
+
+def _closed_loop(filt, al: Aligned) -> np.ndarray:
+    """Re-integrate x[k+1] = x[k] + dt u*[k] from the first pose, filtering the logged nominal at the new x."""
+    from .pose import GatePose
+
+    k = len(al.time_ns)
+    x = np.empty((k, 3))
+    x[0] = al.position_m[0]
+    dt = np.diff(al.time_ns) / 1e9
+    for i in range(k - 1):  # sequential by nature: each state depends on the last command
+        poses = [GatePose(al.gate_position_m[i, j], al.gate_quat_wxyz[i, j]) for j in np.flatnonzero(al.gate_active[i])]
+        if poses:
+            r = filt.filter(x[i : i + 1], al.u_nominal_world[i : i + 1], poses)
+            u = r.u[0]
+        else:
+            u = al.u_nominal_world[i]
+        x[i + 1] = x[i] + dt[i] * u
+    return x
+
+
+def replay_log(
+    log_path, map_path, out=None, report_path=None, plot_path=None, topics=None, config=None,
+    max_age_s: float = 0.25, body: BodyShape | None = None, closed_loop: bool = False, force: bool = False,
+    cmd_frame: str | None = None,
+) -> ReplayReport:  # fmt: skip
+    """Replay ``log_path`` through the filter with the map ``map_path`` (see the module docstring)."""
+    from .atomic import atomic_path, check_writable
+    from .barrier import FilterConfig, FilterStatus, SafetyFilter
+    from .distance_map import DistanceMap
+    from .logs import DEFAULT_TOPICS, LogWriter, iter_log_messages, read_log
+    from .pose import GatePose
+
+    for p in (out, report_path, plot_path):
+        if p is not None:
+            check_writable(p, force)
+    if cmd_frame not in (None, "world", "body"):
+        raise InputError(f"--cmd-frame must be 'world' or 'body', got {cmd_frame!r}")
+    config = config or FilterConfig()
+    dmap = DistanceMap.load(map_path)
+    flight = read_log(log_path, topics or DEFAULT_TOPICS)
+    if cmd_frame is not None:
+        flight.cmd_frame = cmd_frame
+    al = align(flight, max_age_s)
+    filt = SafetyFilter(dmap, config)
+    G = len(al.gate_ids)
+    poses = [GatePose(al.gate_position_m[:, j], al.gate_quat_wxyz[:, j]) for j in range(G)]
+    r = filt.filter(al.position_m, al.u_nominal_world, poses, active=al.gate_active)
+    k = len(al.time_ns)
+    t_s = (al.time_ns - flight.start_time_ns) / 1e9
+    corr = np.linalg.norm(r.u - al.u_nominal_world, axis=1)
+    d_step = np.where(al.gate_active, r.d, np.nan)
+    with np.errstate(all="ignore"):
+        d_min = np.nanmin(np.where(np.isnan(d_step), np.inf, np.maximum(d_step, 0.0)), axis=1) if G else np.full(k, np.nan)
+    d_min = np.where(np.isinf(d_min), np.nan, d_min)
+    # h is -inf in collision; those steps are counted by status, min h is over the others
+    h_step = np.where(al.gate_active & np.isfinite(r.h), r.h, np.nan)
+    with np.errstate(all="ignore"):
+        h_min = np.nanmin(np.where(np.isnan(h_step), np.inf, h_step), axis=1) if G else np.full(k, np.nan)
+    h_min = np.where(np.isinf(h_min), np.nan, h_min)
+
+    def at_min(values):
+        if not np.isfinite(values).any():
+            return None, None
+        i = int(np.nanargmin(values))
+        return float(values[i]), float(t_s[i])
+
+    per_gate = {}
+    for j, gid in enumerate(al.gate_ids):
+        a = al.gate_active[:, j]
+        dj = np.where(a, r.d[:, j], np.nan)
+        per_gate[str(int(gid))] = {
+            "steps_in_view": int(a.sum()),
+            "modified_steps": int((r.modified & a).sum()),
+            "min_distance_m": None if not a.any() else float(np.nanmin(np.maximum(dj, 0.0))),
+        }
+    dmin, dmin_t = at_min(d_min)
+    hmin, hmin_t = at_min(h_min)
+    rep = ReplayReport(
+        log=str(log_path), map=str(map_path), steps=k,
+        modified_steps=int(r.modified.sum()), modified_percent=float(100.0 * r.modified.mean()),
+        infeasible_steps=int((r.status == FilterStatus.INFEASIBLE).sum()),
+        collision_status_steps=int((r.status == FilterStatus.COLLISION).sum()),
+        skipped_stale_steps=al.stale_steps, skipped_nonfinite=dict(flight.skipped),
+        mean_correction_mps=float(corr.mean()), max_correction_mps=float(corr.max()),
+        min_distance_m=dmin, min_distance_time_s=dmin_t, min_h=hmin, min_h_time_s=hmin_t,
+        per_gate=per_gate, warnings=list(flight.warnings),
+    )  # fmt: skip
+    if body is not None:
+        rep.truth = truth_clearance(flight, body)
+    loop = None
+    if closed_loop:
+        loop = _closed_loop(filt, al)
+        rep.closed_loop = {
+            "final_position_m": loop[-1].tolist(),
+            "max_deviation_m": float(np.linalg.norm(loop - al.position_m, axis=1).max()),
+        }
+
+    # safe commands back in the input command's frame
+    u_out = r.u
+    if flight.cmd_frame == "body":
+        from .pose import rotation_from_quaternion
+
+        u_out = np.einsum("kji,kj->ki", rotation_from_quaternion(al.quat_wxyz), r.u)
+    if out is not None:
+        status_names = {int(s): s.name for s in FilterStatus}
+        with LogWriter(out, flight.encoding, force=force) as w:
+            for msg in iter_log_messages(log_path, decode=False):
+                w.copy_message(msg)
+            gid0 = int(al.gate_ids[0]) if G else -1
+            for i in range(k):  # one message per step and topic
+                w.write_safe_command(int(al.time_ns[i]), u_out[i], flight.cmd_frame, like=flight.command_channel)
+                w.write_diagnostics(
+                    int(al.time_ns[i]), d_m=float(d_min[i]), h=float(h_min[i]), margin=float(r.margin[i]),
+                    modified=bool(r.modified[i]), feasible=bool(r.feasible[i]),
+                    status=status_names[int(r.status[i])], gate_id=gid0 if G == 1 else -1,
+                )  # fmt: skip
+                w.write_scene_arrows(int(al.time_ns[i]), al.position_m[i], al.u_nominal_world[i], r.u[i])
+        rep.output = str(out)
+    if plot_path is not None:
+        _plot(plot_path, al, r, t_s, d_min, h_min, loop, config, force)
+    if report_path is not None:
+        with atomic_path(report_path, force=force) as tmp:
+            tmp.write_text(json.dumps(asdict(rep), indent=2, default=float))
+    return rep
+
+
+def _plot(path, al, r, t_s, d_min, h_min, loop, config, force):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .atomic import atomic_path
+
+    path = Path(path)
+    fig = plt.figure(figsize=(11, 7), constrained_layout=True)
+    gs = fig.add_gridspec(2, 2, width_ratios=[1.4, 1])
+    ax = fig.add_subplot(gs[:, 0])
+    x = al.position_m
+    ax.plot(x[:, 0], x[:, 1], color="0.3", lw=1, label="logged")
+    if loop is not None:
+        ax.plot(loop[:, 0], loop[:, 1], color="tab:blue", lw=1, ls="--", label="closed loop (filtered)")
+    gp = al.gate_position_m[al.gate_active]
+    if len(gp):
+        ax.scatter(gp[:, 0], gp[:, 1], s=4, color="tab:orange", alpha=0.3, label="gate estimates")
+    m = np.flatnonzero(r.modified)
+    if len(m) > 200:
+        m = m[:: len(m) // 200 + 1]
+    ax.quiver(x[m, 0], x[m, 1], al.u_nominal_world[m, 0], al.u_nominal_world[m, 1], color="tab:red",
+              angles="xy", width=0.003, label="policy command")  # fmt: skip
+    ax.quiver(x[m, 0], x[m, 1], r.u[m, 0], r.u[m, 1], color="tab:green", angles="xy", width=0.003, label="safe command")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title("trajectory (arrows where the filter changed the command)", fontsize=9)
+    ax.legend(fontsize=7, loc="best")
+    a1 = fig.add_subplot(gs[0, 1])
+    a1.plot(t_s, d_min, lw=1)
+    a1.axhline(config.radius_m, color="tab:red", ls="--", lw=0.8, label=f"R = {config.radius_m:g} m")
+    a1.set_ylabel("d (m)")
+    a1.legend(fontsize=7)
+    a2 = fig.add_subplot(gs[1, 1], sharex=a1)
+    a2.plot(t_s, h_min, lw=1)
+    a2.axhline(0, color="tab:red", ls="--", lw=0.8)
+    a2.set_ylabel("h = d^2 - R^2 (m^2)")
+    a2.set_xlabel("t (s)")
+    with atomic_path(path, force=force) as tmp:
+        fig.savefig(tmp, format=path.suffix.lstrip(".").lower() or "png", dpi=120)
+    plt.close(fig)
+
+
+def _replay_job(args):
+    log, kwargs = args
+    return replay_log(log, **kwargs)
+
+
+def replay_many(
+    logs, map_path, out=None, report_path=None, plot_path=None, out_dir=None, jobs: int = 1, **kwargs
+) -> list[ReplayReport]:
+    """Replay one log (explicit outputs) or several (outputs named after each log in ``out_dir``), ``jobs`` at a time."""
+    logs = [Path(p) for p in logs]
+    if not logs:
+        raise InputError("no log given")
+    if jobs < 1:
+        raise InputError(f"--jobs must be >= 1, got {jobs}")
+    if len(logs) == 1 and out_dir is None:
+        return [replay_log(logs[0], map_path, out=out, report_path=report_path, plot_path=plot_path, **kwargs)]
+    if out is not None or report_path is not None or plot_path is not None:
+        raise InputError("with several logs use --out-dir instead of -o/--report/--plot")
+    if len(set(p.stem for p in logs)) != len(logs):
+        raise InputError("several logs share a file name; their outputs would collide")
+    tasks = []
+    for log in logs:
+        kw = dict(kwargs, map_path=map_path)
+        if out_dir is not None:
+            out_dir = Path(out_dir)
+            if not out_dir.is_dir():
+                raise InputError(f"{out_dir}: --out-dir is not a folder")
+            kw.update(out=out_dir / f"{log.stem}-safe.mcap", report_path=out_dir / f"{log.stem}-report.json")
+        tasks.append((log, kw))
+    if jobs == 1:
+        return [_replay_job(t) for t in tasks]
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        return list(pool.map(_replay_job, tasks))
+
+
+def render_reports(reports, console) -> None:
+    """One rich table: a row per log (and the gate breakdown of a single log)."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    t = Table(title="sbc replay", title_justify="left")
+    for col in ("log", "steps", "modified", "infeasible", "mean |u*-u~|", "max |u*-u~|", "min d (m)", "min h", "collisions"):
+        t.add_column(col)
+    fmt = lambda v, f="{:.3f}": "-" if v is None else f.format(v)  # noqa: E731
+    for r in reports:
+        t.add_row(
+            escape(Path(r.log).name), str(r.steps), f"{r.modified_steps} ({r.modified_percent:.1f}%)", str(r.infeasible_steps),
+            fmt(r.mean_correction_mps), fmt(r.max_correction_mps),
+            fmt(r.min_distance_m) + ("" if r.min_distance_time_s is None else f" @ {r.min_distance_time_s:.2f} s"),
+            fmt(r.min_h), "-" if not r.truth else f"{r.truth['collisions']} (clearance {r.truth['min_clearance_m']:.3f} m)",
+        )  # fmt: skip
+    console.print(t)
+    if len(reports) == 1 and reports[0].per_gate:
+        g = Table(title="per gate", title_justify="left")
+        for col in ("gate", "steps in view", "modified", "min d (m)", "true clearance (m)"):
+            g.add_column(col)
+        truth = reports[0].truth.get("per_gate", {}) if reports[0].truth else {}
+        for gid, v in reports[0].per_gate.items():
+            tc = truth.get(gid, {}).get("min_clearance_m")
+            g.add_row(gid, str(v["steps_in_view"]), str(v["modified_steps"]), fmt(v["min_distance_m"]), fmt(tc))
+        console.print(g)
+    for r in reports:
+        for w in r.warnings:
+            console.print(f"[yellow]warning:[/] {escape(Path(r.log).name)}: {escape(w)}", highlight=False)
+        if r.output:
+            console.print(f"wrote [bold]{escape(r.output)}[/]", highlight=False)
