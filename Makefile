@@ -21,11 +21,17 @@ demo: install
 	$(SBC) build-map samples/gate.stl --bounds-m=$(STD_BOUNDS) --force -o maps/gate.h5 --xdmf
 	$(SBC) inflate maps/gate.h5 --translation-m 0.1,0.1,0.1 --yaw-deg 10 --force \
 		-o maps/gate-inflated.h5 --mesh-out maps/gate-inflated.stl
+	$(SBC) plot-field maps/gate.h5 --compare maps/gate-inflated.h5 --force -o maps/field.png
+	$(SBC) replay samples/log.mcap --map maps/gate-inflated.h5 --force \
+		-o maps/log-safe.mcap --report maps/log-report.json --plot maps/log-replay.png
 	@echo
 	@echo "outputs:"
 	@echo "  maps/gate.h5               distance map of the sample gate (maps/gate.xmf opens it in ParaView)"
 	@echo "  maps/gate-inflated.h5      worst-case map under 0.1 m / 10 deg gate-pose error"
 	@echo "  maps/gate-inflated.stl     the inflated gate surface"
+	@echo "  maps/field.png             safe-action arrow fields, raw vs inflated (like the paper's Figs. 1-2)"
+	@echo "  maps/log-safe.mcap         the sample flight with the filter's safe commands (open in Foxglove)"
+	@echo "  maps/log-report.json       where the filter stepped in; maps/log-replay.png its trajectory plot"
 
 test: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[test]'
@@ -34,6 +40,9 @@ test: $(BIN)/python
 bench: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[test,bench]'
 	$(BIN)/python benchmarks/build_map.py
+	$(BIN)/python benchmarks/inflate.py
+	$(BIN)/python benchmarks/filter.py
+	$(BIN)/python benchmarks/replay.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info
