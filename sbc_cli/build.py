@@ -8,12 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import check_writable
 from .distance import esdf_on_grid
 from .errors import InputError
 from .grid import Grid, check_bounds, grid_from_bounds
 from .mapfile import MapWriter, sha256_file, write_xdmf
-from .mesh import Obstacle, load_mesh, square_gate, write_surface
+from .mesh import Obstacle, check_surface_path, load_mesh, square_gate, write_surface
 
 __all__ = ["SAMPLE_GATE", "GateSpec", "BuildResult", "obstacle_for", "build_map"]
 
@@ -95,7 +94,7 @@ def build_map(
         "build_gate": None if gate is None else {"outer_m": gate.outer_m, "inner_m": gate.inner_m, "depth_m": gate.depth_m},
     }
     if mesh_out is not None:
-        check_writable(mesh_out, force)
+        check_surface_path(mesh_out, force)
     lo, hi = np.inf, -np.inf
     done = 0
     with MapWriter(out, grid, attrs, force=force) as writer:

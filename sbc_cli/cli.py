@@ -411,6 +411,73 @@ def simulate_cmd(
     )
 
 
+# ----------------------------------------------------------------------------- experiment
+
+
+@app.command("experiment")
+@handled
+def experiment_cmd(
+    out: Annotated[Path, typer.Option("-o", "--out", help="Output folder.")] = Path("results"),
+    tracks: Annotated[int, typer.Option("--tracks", help="Tracks per difficulty level.")] = 10,
+    laps: Annotated[int, typer.Option("--laps", help="Laps per trial.")] = 3,
+    levels: Annotated[str, typer.Option("--levels", help="Difficulty levels (m), comma-separated.")] = "0,0.5,1,1.5",
+    methods: Annotated[str, typer.Option("--methods", help="nominal, sbc, sbc-uncertainty (comma-separated).")] = "nominal,sbc,sbc-uncertainty",
+    seed: Annotated[int, typer.Option("--seed", help="Seeds every track and noise draw.")] = 0,
+    jobs: Annotated[int, typer.Option("--jobs", help="Parallel processes.")] = 2,
+    dask: Annotated[Optional[str], typer.Option("--dask", help="Run the trials on this Dask scheduler (tcp://host:port).")] = None,
+    lookahead: Annotated[int, typer.Option("--lookahead", help="2: also filter against the gate after next (a 4th method).")] = 1,
+    sweep: Annotated[Optional[str], typer.Option("--sweep", help="NAME=v1,v2,...: a grid of filter settings (gamma, radius_m, alpha_mps).")] = None,
+    quick: Annotated[bool, typer.Option("--quick", help="2 tracks, 1 lap, levels 0 and 1.5: well under a minute.")] = False,
+    gamma: Annotated[float, _GAMMA] = 10.0,
+    radius_m: Annotated[float, _RADIUS] = 0.3,
+    alpha_mps: Annotated[float, _ALPHA] = 5.0,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite results in the folder.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the aggregate as JSON.")] = False,
+):
+    """Reproduce the paper's experiments: safety and success of the policy with and without the filter."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from .experiment import ExperimentConfig, run_experiment
+
+    sweep_spec = None
+    if sweep is not None:
+        name, eq, values = sweep.partition("=")
+        if not eq:
+            raise InputError(f"--sweep must be NAME=v1,v2,..., got {sweep!r}")
+        sweep_spec = (name.strip(), tuple(_floats(values, None, "--sweep")))
+    if quick:
+        tracks, laps, levels = 2, 1, "0,1.5"
+    cfg = ExperimentConfig(
+        tracks=tracks, laps=laps, levels_m=tuple(_floats(levels, None, "--levels")),
+        methods=tuple(m.strip() for m in methods.split(",") if m.strip()), seed=seed, gamma_per_s=gamma,
+        radius_m=radius_m, alpha_mps=alpha_mps, lookahead=lookahead, sweep=sweep_spec,
+    )  # fmt: skip
+    with Progress(TextColumn("trials"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                  console=err_console, transient=True, disable=as_json or not err_console.is_terminal) as bar:  # fmt: skip
+        task = None
+
+        def factory(total):
+            nonlocal task
+            task = bar.add_task("trials", total=total)
+            return lambda: bar.advance(task)
+
+        summary = run_experiment(cfg, out, jobs=jobs, dask_address=dask, force=force, progress_factory=factory)
+    if as_json:
+        print(json.dumps(summary["aggregate"], indent=2))
+        return
+    from rich.table import Table
+
+    t = Table(title=f"sbc experiment ({len(summary['trials'])} trials) -> {out}", title_justify="left")
+    for col in ("difficulty", "method", "sweep", "trials", "safe %", "success %", "min d median (m)", "modified %"):
+        t.add_column(col)
+    for r in summary["aggregate"]:
+        t.add_row(f"{r['level_m']:g}", r["method"], "-" if r["sweep_value"] is None else f"{r['sweep_value']:g}",
+                  str(r["trials"]), f"{r['safety_rate_percent']:.0f}", f"{r['success_percent']:.1f}",
+                  f"{r['min_distance_median_m']:.3f}", f"{r['modified_percent']:.1f}")  # fmt: skip
+    console.print(t)
+    console.print(f"wrote {out}/results.json, {', '.join(summary['figures'])} and logs/", highlight=False)
+
+
 # ----------------------------------------------------------------------------- inspect
 
 

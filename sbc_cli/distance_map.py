@@ -2,11 +2,14 @@
 
 Bounds this module relies on (all from the signed distance being 1-Lipschitz):
 
-* **Certified lower bound.** For ``x`` in the grid box with cell corners ``n_c``,
-  ``d(x) >= max_c (d(n_c) - |x - n_c|) - eps_c`` where ``eps_c`` covers the float32
-  rounding of the stored values (``2^-23 |d(n_c)|`` plus 1e-7 m). The stored node
-  values are exact distances to the stored surface, so this never exceeds the true
-  distance; it is below it by at most one cell diagonal.
+* **Certified lower bound.** For ``x`` in the grid box with cell corners ``n_c`` and
+  trilinear weights ``w_c(x)``, ``d(x) >= sum_c w_c (d(n_c) - |x - n_c| - eps_c)``
+  where ``eps_c`` covers the float32 rounding of the stored values
+  (``2^-23 |d(n_c)|`` plus 1e-7 m): each term is a lower bound (1-Lipschitz), and so
+  is their convex combination. The stored node values are exact distances to the
+  stored surface, so this never exceeds the true distance; it equals the node value at
+  a node, is below the truth by at most one cell diagonal, and is continuous across
+  cell faces (the weights of the corners a face does not share vanish on it).
 * **Outside the grid box.** When every boundary node is outside the obstacle, the
   obstacle lies inside the box and any path from ``x`` to it crosses the box
   boundary, so ``d(x) >= dist(x, box) + m_b`` with ``m_b`` the smallest boundary node
@@ -118,7 +121,7 @@ class DistanceMap:
         gflat = self.gradient.reshape(-1, 3)
         est = np.zeros(len(p))
         grad = np.zeros((len(p), 3))
-        lower = np.full(len(p), -np.inf)
+        lower = np.zeros(len(p))
         q = np.clip(p, lo, hi)  # the box point nearest to p
         for cx in (0, 1):
             for cy in (0, 1):
@@ -130,7 +133,7 @@ class DistanceMap:
                     est += wt * dc
                     grad += wt[:, None] * gflat[idx]
                     node = self._origin + (i0 + (cx, cy, cz)) * self._res
-                    lower = np.maximum(lower, dc - np.linalg.norm(q - node, axis=1) - _storage_eps(dc))
+                    lower += wt * (dc - np.linalg.norm(q - node, axis=1) - _storage_eps(dc))
         gn = np.linalg.norm(grad, axis=1)
         grad = np.where(gn[:, None] > 1e-6, grad / np.maximum(gn, 1e-300)[:, None], 0.0)
         # outside the box: distance to the box plus the boundary bound

@@ -259,7 +259,7 @@ def inflate_map(
     from .atomic import check_writable
     from .distance import esdf_on_grid
     from .mapfile import MapWriter, read_map, sha256_file, write_xdmf
-    from .mesh import load_mesh, write_surface
+    from .mesh import check_surface_path, load_mesh, write_surface
 
     src = Path(map_path)
     data = read_map(src)
@@ -269,7 +269,7 @@ def inflate_map(
         raise BoundsError(f"{out}: the output would overwrite the input map")
     check_writable(out, force)
     if mesh_out is not None:
-        check_writable(mesh_out, force)
+        check_surface_path(mesh_out, force)
     tol = float(grid.resolution_m[0] if tolerance_m is None else tolerance_m)
     if bounds.range_m is not None:
         extent = float(np.max(np.linalg.norm(_corners(grid), axis=1)))
@@ -279,6 +279,7 @@ def inflate_map(
                 "the spherical error must cover every position in the map"
             )
     prior_offset = float(data.attrs.get("obstacle_offset_m", 0.0) or 0.0)
+    prior_bound = float(data.attrs.get("inflation_error_bound_m", 0.0) or 0.0)
     if mesh is not None:
         obstacle = load_mesh(mesh)
     elif data.vertices is not None:
@@ -297,7 +298,7 @@ def inflate_map(
     attrs = {k: v for k, v in data.attrs.items() if k not in ("format", "format_version", "origin_m", "resolution_m", "shape", "frame", "units", "created_by")}
     if bounds.is_zero and mesh is None:
         # zero bounds: the map as it is, plus the record
-        record.update(method="identity", error_bound_m=0.0, rotation_samples=[1, 1, 1])
+        record.update(method="identity", error_bound_m=prior_bound, rotation_samples=[1, 1, 1])
         with MapWriter(out, grid, attrs, force=force) as w:
             w.write_slab(slice(0, grid.shape[0]), data.distance, data.gradient)
             _copy_groups(w, data.groups)
@@ -306,14 +307,14 @@ def inflate_map(
         if mesh_out is not None:
             write_surface(mesh_out, obstacle.vertices, obstacle.faces, force=force)
         side = write_xdmf(out, grid, force=True) if xdmf else None
-        return InflateResult(out, grid, 0.0, (1, 1, 1), float(data.distance.min()), float(data.distance.max()), mesh_out and Path(mesh_out), side)
+        return InflateResult(out, grid, prior_bound, (1, 1, 1), float(data.distance.min()), float(data.distance.max()), mesh_out and Path(mesh_out), side)
 
     inflated = inflate_obstacle(obstacle, bounds, tol)
     offset = inflated.offset_m + prior_offset
     bound = inflated.offset_m - bounds.ball_m  # the ball is exact; sampling and rounding are not
     record.update(
         method="minkowski-sum + rotation sampling with Lipschitz correction",
-        error_bound_m=bound + float(data.attrs.get("inflation_error_bound_m", 0.0) or 0.0),
+        error_bound_m=bound + prior_bound,
         tolerance_m=tol,
         rotation_samples=list(inflated.samples),
         rotation_bound_m=list(inflated.rotation_bound_m),
@@ -346,9 +347,17 @@ def inflate_map(
 
 
 def _copy_groups(writer, groups: dict):
-    """Keep earlier provenance (a second inflation keeps the first one's record under its own name)."""
+    """Keep earlier provenance: the input's ``inflation`` becomes ``inflation_previous``,
+    its ``inflation_previous`` becomes ``inflation_previous_2``, and so on."""
+    import re
+
     for name, attrs in groups.items():
-        writer.write_group(name if name != "inflation" else "inflation_previous", attrs)
+        m = re.fullmatch(r"inflation(?:_previous(?:_(\d+))?)?", name)
+        if m is None:
+            writer.write_group(name, attrs)
+            continue
+        depth = 0 if name == "inflation" else int(m.group(1) or 1)
+        writer.write_group("inflation_previous" if depth == 0 else f"inflation_previous_{depth + 1}", attrs)
 
 
 def _corners(grid: Grid) -> np.ndarray:

@@ -30,6 +30,7 @@ __all__ = [
     "cylinder_mesh",
     "sphere_mesh",
     "write_surface",
+    "check_surface_path",
 ]
 
 #: File types read with trimesh (lower-case suffixes); ``.urdf`` is read by this module.
@@ -382,16 +383,25 @@ def load_mesh(path: str | Path, package_path: str | Path | None = None) -> Obsta
     return obstacle_from_parts(parts, source=str(path))
 
 
+def check_surface_path(path: str | Path, force: bool = False) -> Path:
+    """Validate a ``--mesh-out`` path before any work: a writable file of a type we write."""
+    from .atomic import check_writable
+
+    path = Path(path)
+    kind = path.suffix.lower().lstrip(".")
+    if "." + kind not in MESH_SUFFIXES or kind == "gltf":
+        raise InputError(f"{path}: cannot write mesh type {path.suffix!r} (use .stl, .ply, .obj, .off or .glb)")
+    return check_writable(path, force)
+
+
 def write_surface(path: str | Path, vertices, faces, force: bool = False) -> Path:
     """Write a triangle surface to ``path`` (type from the suffix: .stl, .ply, .obj, .off, .glb), atomically."""
     import trimesh
 
     from .atomic import atomic_path
 
-    path = Path(path)
+    path = check_surface_path(path, force)
     kind = path.suffix.lower().lstrip(".")
-    if "." + kind not in MESH_SUFFIXES or kind == "gltf":
-        raise InputError(f"{path}: cannot write mesh type {path.suffix!r} (use .stl, .ply, .obj, .off or .glb)")
     mesh = trimesh.Trimesh(np.asarray(vertices), np.asarray(faces), process=False)
     with atomic_path(path, force=force) as tmp:
         data = mesh.export(file_type=kind)

@@ -160,8 +160,11 @@ def truth_clearance(flight, body: BodyShape, gate_mesh=None) -> dict:
     for i in range(n):  # fcl has no batched query
         drone.setTransform(fcl.Transform(_quat_wxyz(flight.pose_quat_xyzw[i]), flight.pose_position_m[i]))
         for j, (_, obj) in enumerate(gates):
-            res = fcl.DistanceResult()
-            clearance[i, j] = fcl.distance(drone, obj, fcl.DistanceRequest(), res)
+            # fcl.distance is not meaningful for overlapping objects: collide() decides contact
+            if fcl.collide(drone, obj, fcl.CollisionRequest(), fcl.CollisionResult()) > 0:
+                clearance[i, j] = 0.0
+            else:
+                clearance[i, j] = fcl.distance(drone, obj, fcl.DistanceRequest(), fcl.DistanceResult())
     hit = clearance <= 0
     i_min = int(np.argmin(clearance.min(axis=1)))
     return {

@@ -1,0 +1,143 @@
+"""sbc experiment: determinism, metrics on hand-made trials, the quick run, executors, bad options."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from sbc_cli.cli import app
+from sbc_cli.errors import InputError
+from sbc_cli.experiment import ExperimentConfig, TrialResult, TrialSpec, aggregate, run_experiment, run_trial, trial_specs
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def maps(tmp_path_factory):
+    from sbc_cli.experiment import _maps
+
+    return _maps(tmp_path_factory.mktemp("exp"), force=True)
+
+
+def spec(**kw):
+    base = dict(level_m=0.0, level_index=0, track_index=0, method="nominal", seed=0, laps=1, gamma_per_s=10.0,
+                radius_m=0.3, alpha_mps=5.0, body_radius_m=0.25)  # fmt: skip
+    return TrialSpec(**{**base, **kw})
+
+
+def result(safe, passed, min_d, method="nominal", level=0.0):
+    return TrialResult(spec(method=method, level_m=level), safe, 0 if safe else 1, passed, 8, 100 * passed / 8,
+                       0.0 if not safe else min_d, 100, 10, 0, 5.0)  # fmt: skip
+
+
+def test_aggregate_on_hand_made_trials():
+    rows = aggregate([result(True, 8, 0.4), result(False, 3, 0.2), result(True, 8, 0.6, method="sbc")])
+    nominal = next(r for r in rows if r["method"] == "nominal")
+    assert nominal["trials"] == 2
+    assert nominal["safety_rate_percent"] == 50.0
+    assert nominal["success_percent"] == pytest.approx((100 + 37.5) / 2)
+    # a collided trial scores a minimum distance of 0 (the paper's convention)
+    assert nominal["min_distance_median_m"] == pytest.approx(0.2)
+    sbc = next(r for r in rows if r["method"] == "sbc")
+    assert sbc["safety_rate_percent"] == 100.0
+
+
+def test_known_pass_and_known_collision(maps):
+    ok = run_trial(spec(), maps)
+    assert ok.safe and ok.collisions == 0 and ok.gates_passed == 8 and ok.success_percent == 100.0
+    assert ok.min_distance_m > 0
+    # a 1 m body cannot fit through the 1.5 m opening: it must hit the first gate
+    hit = run_trial(spec(body_radius_m=1.0), maps)
+    assert not hit.safe and hit.collisions == 1 and hit.min_distance_m == 0.0 and hit.gates_passed == 0
+
+
+def test_deterministic_under_the_seed(maps):
+    a = run_trial(spec(method="sbc-uncertainty", level_m=1.5, level_index=3), maps)
+    b = run_trial(spec(method="sbc-uncertainty", level_m=1.5, level_index=3), maps)
+    assert a.log_bytes == b.log_bytes and a.min_distance_m == b.min_distance_m and a.modified_steps == b.modified_steps
+    c = run_trial(spec(method="sbc-uncertainty", level_m=1.5, level_index=3, seed=1), maps)
+    assert c.log_bytes != a.log_bytes
+
+
+def test_the_filter_is_in_the_loop(maps):
+    n = run_trial(spec(level_m=1.5, level_index=3), maps)
+    s = run_trial(spec(level_m=1.5, level_index=3, method="sbc-uncertainty"), maps)
+    assert n.modified_steps == 0 and s.modified_steps > 0
+    assert s.trajectory_m != n.trajectory_m
+
+
+def test_trial_logs_replay(maps, tmp_path):
+    from sbc_cli.logs import read_log
+
+    r = run_trial(spec(method="sbc"), maps)
+    p = tmp_path / r.log_name
+    p.write_bytes(r.log_bytes)
+    flight = read_log(p)
+    assert flight.has_truth and len(flight.cmd_time_ns) == r.steps
+
+
+def test_quick_run_writes_every_output(tmp_path):
+    res = runner.invoke(app, ["experiment", "--quick", "-o", str(tmp_path / "out"), "--jobs", "2", "--lookahead", "2"])
+    assert res.exit_code == 0, res.output
+    out = tmp_path / "out"
+    for name in ("results.json", "fig3_safety_success.png", "fig4a_trajectories.png", "fig4b_min_distance.png"):
+        assert (out / name).stat().st_size > 0
+    summary = json.loads((out / "results.json").read_text())
+    assert len(summary["trials"]) == 2 * 2 * 4  # 2 tracks x 2 levels x 4 methods
+    assert {r["method"] for r in summary["aggregate"]} == {"nominal", "sbc", "sbc-uncertainty", "lookahead"}
+    assert len(list((out / "logs").glob("*.mcap"))) == len(summary["trials"])
+
+
+def test_sweep_runs_a_grid(tmp_path):
+    cfg = ExperimentConfig(tracks=1, laps=1, levels_m=(0.0,), methods=("nominal", "sbc"), sweep=("gamma", (2.0, 20.0)))
+    specs = trial_specs(cfg)
+    assert [(s.method, s.gamma_per_s) for s in specs] == [("nominal", 10.0), ("sbc", 2.0), ("sbc", 20.0)]
+    summary = run_experiment(cfg, tmp_path / "sw", jobs=1)
+    assert "sweep.png" in summary["figures"]
+
+
+def test_local_processes_equal_serial(maps):
+    from sbc_cli.experiment import _execute
+
+    specs = [spec(method=m, level_m=1.0, level_index=2) for m in ("nominal", "sbc", "sbc-uncertainty")]
+    serial = _execute(specs, maps, jobs=1, dask_address=None)
+    parallel = _execute(specs, maps, jobs=2, dask_address=None)
+    assert [r.log_bytes for r in serial] == [r.log_bytes for r in parallel]
+
+
+def test_dask_cluster_equals_local(maps):
+    distributed = pytest.importorskip("distributed")
+    from sbc_cli.experiment import _execute
+
+    specs = [spec(method=m, level_m=1.0, level_index=2) for m in ("nominal", "sbc-uncertainty")]
+    local = _execute(specs, maps, jobs=1, dask_address=None)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        remote = _execute(specs, maps, jobs=1, dask_address=cluster.scheduler_address)
+    assert [r.log_bytes for r in local] == [r.log_bytes for r in remote]
+    assert [r.min_distance_m for r in local] == [r.min_distance_m for r in remote]
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [dict(tracks=0), dict(laps=0), dict(levels_m=(3.0,)), dict(levels_m=()), dict(methods=("bogus",)), dict(lookahead=3),
+     dict(sweep=("bogus", (1.0,)))],
+)  # fmt: skip
+def test_bad_config_refused(kw):
+    with pytest.raises(InputError):
+        ExperimentConfig(**kw)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["--tracks", "0"], ["--levels", "0,x"], ["--quick", "--methods", "nominal,magic"], ["--quick", "--sweep", "gamma"],
+     ["--quick", "--jobs", "0"], ["--quick", "--dask", "tcp://127.0.0.1:1"]],
+)  # fmt: skip
+def test_bad_options_cli(tmp_path, args):
+    res = runner.invoke(app, ["experiment", "-o", str(tmp_path / "o"), *args])
+    assert res.exit_code != 0
+    assert "Traceback" not in res.output
+    assert "error" in res.output.lower()
