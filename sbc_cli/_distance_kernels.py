@@ -110,19 +110,12 @@ def cell_distances(
                 dmin = d
         limit = (dmin + 2.0 * fradius[f]) * (1.0 + CULL_EPS) + CULL_EPS
         # survivors sorted by centre distance, so that each point can stop early
-        surv = np.empty(nd, dtype=np.int64)
-        sdc = np.empty(nd)
-        ns = 0
-        for j in range(nd):
-            if dc[j] <= limit:
-                pos = ns
-                while pos > 0 and sdc[pos - 1] > dc[j]:
-                    surv[pos] = surv[pos - 1]
-                    sdc[pos] = sdc[pos - 1]
-                    pos -= 1
-                surv[pos] = kk[j]
-                sdc[pos] = dc[j]
-                ns += 1
+        # (a stable sort keeps equal distances in triangle order)
+        keep = np.flatnonzero(dc[:nd] <= limit)
+        order = keep[np.argsort(dc[keep], kind="mergesort")]
+        surv = kk[order]
+        sdc = dc[order]
+        ns = len(surv)
         cx0, cy0, cz0 = fcentre[f, 0], fcentre[f, 1], fcentre[f, 2]
         for i in range(fstart[f], fstart[f] + fcount[f]):
             px, py, pz = ps[i, 0], ps[i, 1], ps[i, 2]

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .atomic import check_writable
 from .distance import esdf_on_grid
 from .errors import InputError
 from .grid import Grid, check_bounds, grid_from_bounds
@@ -95,6 +96,8 @@ def build_map(
     }
     if mesh_out is not None:
         check_surface_path(mesh_out, force)
+    if xdmf:
+        check_writable(Path(out).with_suffix(".xmf"), force)
     lo, hi = np.inf, -np.inf
     done = 0
     with MapWriter(out, grid, attrs, force=force) as writer:
@@ -109,7 +112,7 @@ def build_map(
 
         esdf_on_grid(obstacle, grid, consume)
         writer.set_obstacle(obstacle.vertices, obstacle.faces)
-    side = write_xdmf(out, grid, force=True) if xdmf else None
+    side = write_xdmf(out, grid, force=force) if xdmf else None
     if mesh_out is not None:
         write_surface(mesh_out, obstacle.vertices, obstacle.faces, force=force)
     return BuildResult(Path(out), grid, lo, hi, source, obstacle.notes, side)

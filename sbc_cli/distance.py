@@ -72,7 +72,11 @@ class SurfaceQuery:
             )
         )
         self.tri_face = np.flatnonzero(keep)
-        if obstacle.closed:
+        # Pseudo-normal signs need a clean closed surface; with zero-area triangles in it
+        # their fans are incomplete, so the winding number decides instead (exact for a
+        # closed surface, only slower).
+        self.pseudonormal_sign = bool(obstacle.closed and keep.all())
+        if self.pseudonormal_sign:
             self._pseudo_normals(v, f)
 
     # ------------------------------------------------------------------ sign helpers
@@ -190,7 +194,7 @@ class SurfaceQuery:
         n = len(ps)
         d = np.empty(n)
         g = np.empty((n, 3))
-        closed = bool(self.obstacle.closed)
+        closed = self.pseudonormal_sign
         empty_i, empty_f = np.zeros((1, 3), np.int64), np.zeros((1, 3))
         K.cell_distances(
             ps, fstart, fcount, np.ascontiguousarray((flo + fhi) / 2), np.linalg.norm(fhi - flo, axis=1) / 2,

@@ -47,7 +47,7 @@ class Grid:
     @property
     def size(self) -> int:
         """Number of nodes."""
-        return int(np.prod(self.shape))
+        return math.prod(self.shape)
 
     @property
     def upper_m(self) -> np.ndarray:
@@ -99,6 +99,6 @@ def grid_from_bounds(bounds_m, resolution_m: float, max_nodes: int = 2_000_000_0
     # a tiny tolerance so that an extent that is an exact multiple of the spacing is not padded
     n = np.ceil((b[:, 1] - b[:, 0]) / res - 1e-6).astype(int) + 1
     n = np.maximum(n, 2)
-    if int(np.prod(n)) > max_nodes:
+    if math.prod(int(v) for v in n) > max_nodes:
         raise InputError(f"grid of {n.tolist()} nodes is too large (more than {max_nodes:,} nodes)")
     return Grid(tuple(b[:, 0]), (res, res, res), tuple(n))

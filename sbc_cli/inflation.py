@@ -270,6 +270,8 @@ def inflate_map(
     check_writable(out, force)
     if mesh_out is not None:
         check_surface_path(mesh_out, force)
+    if xdmf:
+        check_writable(out.with_suffix(".xmf"), force)
     tol = float(grid.resolution_m[0] if tolerance_m is None else tolerance_m)
     if bounds.range_m is not None:
         extent = float(np.max(np.linalg.norm(_corners(grid), axis=1)))
@@ -306,7 +308,7 @@ def inflate_map(
             w.set_obstacle(obstacle.vertices, obstacle.faces)
         if mesh_out is not None:
             write_surface(mesh_out, obstacle.vertices, obstacle.faces, force=force)
-        side = write_xdmf(out, grid, force=True) if xdmf else None
+        side = write_xdmf(out, grid, force=force) if xdmf else None
         return InflateResult(out, grid, prior_bound, (1, 1, 1), float(data.distance.min()), float(data.distance.max()), mesh_out and Path(mesh_out), side)
 
     inflated = inflate_obstacle(obstacle, bounds, tol)
@@ -342,7 +344,7 @@ def inflate_map(
         w.set_obstacle(inflated.obstacle.vertices, inflated.obstacle.faces)
     if mesh_out is not None:
         write_surface(mesh_out, inflated.obstacle.vertices, inflated.obstacle.faces, force=force)
-    side = write_xdmf(out, grid, force=True) if xdmf else None
+    side = write_xdmf(out, grid, force=force) if xdmf else None
     return InflateResult(out, grid, record["error_bound_m"], inflated.samples, lo, hi, mesh_out and Path(mesh_out), side)
 
 

@@ -200,28 +200,16 @@ def obstacle_from_parts(parts, source: str = "mesh") -> Obstacle:
     if np.min(ext) <= 1e-9 * max(1.0, float(np.max(ext))):
         raise MeshError("mesh has zero volume (it is flat)", source)
 
-    components = merged.split(only_watertight=False)
+    # repair=False: filling holes would quietly turn an open mesh into a closed one
+    components = merged.split(only_watertight=False, repair=False)
     closed = [c for c in components if c.is_watertight]
     if len(closed) == len(components):
         for c in closed:
             if c.volume < 0:
                 c.invert()
-        try:
-            union = trimesh.boolean.union(closed, engine="manifold") if len(closed) > 1 else closed[0]
-        except Exception as exc:  # the engine's own error types vary by version
-            raise MeshError(f"could not union the closed parts: {exc}", source) from exc
-        if union.is_empty or abs(union.volume) < 1e-12:
-            raise MeshError("mesh has zero volume", source)
-        if not union.is_watertight:
-            raise MeshError("union of the closed parts is not watertight", source)
-        vertices = _snap(np.asarray(union.vertices, dtype=np.float64), np.asarray(merged.vertices, dtype=np.float64))
+        union = _union_closed(closed, source)
         notes = (f"{len(closed)} closed parts unioned",) if len(closed) > 1 else ("closed surface",)
-        return Obstacle(
-            vertices,
-            np.asarray(union.faces, dtype=np.int64),
-            closed=True,
-            notes=notes,
-        )
+        return Obstacle(union[0], union[1], closed=True, notes=notes)
     # An open surface: its volume is undefined, so the convex hull has to do for the
     # zero-volume test.
     try:
@@ -245,23 +233,28 @@ def obstacle_from_parts(parts, source: str = "mesh") -> Obstacle:
     )
 
 
-def _snap(vertices: np.ndarray, original: np.ndarray, tol_m: float = 1e-6) -> np.ndarray:
-    """Move union vertex coordinates back onto the input coordinates they came from.
+def _union_closed(parts, source: str) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (n, 3) and faces (f, 3) of the union of closed parts (manifold3d, in double precision).
 
-    The manifold engine rounds coordinates to float32 (about 1e-7 m at gate scale).
-    Each coordinate within ``tol_m`` of an input vertex's coordinate on the same axis
-    gets that exact float64 value back; for the axis-aligned corners where boxes of a
-    soup intersect this restores the exact intersection point.
+    Going through manifold3d's 64-bit mesh keeps coordinates exact and leaves no
+    zero-area triangles, which the pseudo-normal sign test relies on (trimesh's
+    wrapper rounds to float32 and can leave slivers in rotated soups).
     """
-    out = vertices.copy()
-    for axis in range(3):
-        values = np.unique(original[:, axis])
-        x = out[:, axis]
-        i = np.clip(np.searchsorted(values, x), 1, len(values) - 1) if len(values) > 1 else np.zeros(len(x), int)
-        lo, hi = values[i - 1] if len(values) > 1 else values[i], values[i]
-        nearest = np.where(np.abs(x - lo) <= np.abs(x - hi), lo, hi)
-        out[:, axis] = np.where(np.abs(x - nearest) <= tol_m, nearest, x)
-    return out
+    import manifold3d as m3
+
+    solids = []
+    for p in parts:
+        m = m3.Manifold(
+            m3.Mesh64(vert_properties=np.asarray(p.vertices, np.float64), tri_verts=np.asarray(p.faces, np.uint64))
+        )
+        if m.status() != m3.Error.NoError:
+            raise MeshError(f"a closed part is not a valid manifold ({m.status().name})", source)
+        solids.append(m)
+    union = m3.Manifold.batch_boolean(solids, m3.OpType.Add) if len(solids) > 1 else solids[0]
+    if union.is_empty() or abs(union.volume()) < 1e-12:
+        raise MeshError("mesh has zero volume", source)
+    mesh = union.to_mesh64()
+    return np.asarray(mesh.vert_properties[:, :3], dtype=np.float64), np.asarray(mesh.tri_verts, dtype=np.int64)
 
 
 # ----------------------------------------------------------------------------- files
@@ -326,8 +319,10 @@ def _trimesh_parts(path: Path, resolver_root: Path | None = None):
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
+            # process=False: trimesh would otherwise drop NaN vertices before we can refuse them
             scene = trimesh.load_scene(
-                str(path), file_type=path.suffix.lstrip(".").lower(), resolver=resolver, allow_remote=False
+                str(path), file_type=path.suffix.lstrip(".").lower(), resolver=resolver, allow_remote=False,
+                process=False,
             )
     except MeshError:
         raise

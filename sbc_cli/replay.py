@@ -12,8 +12,10 @@ frame (and message type) of the input.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -165,6 +167,15 @@ def truth_clearance(flight, body: BodyShape, gate_mesh=None) -> dict:
                 clearance[i, j] = 0.0
             else:
                 clearance[i, j] = fcl.distance(drone, obj, fcl.DistanceRequest(), fcl.DistanceResult())
+    # fcl treats the gate mesh as a surface: a body wholly inside a bar touches no
+    # triangle, so the body's centre is also tested against the solid (exact sign)
+    from .distance import signed_distance
+    from .pose import GatePose, gate_from_world_points
+
+    for j, (gid, pos, q) in enumerate(zip(flight.truth_gate_id, flight.truth_position_m, flight.truth_quat_xyzw)):
+        local = gate_from_world_points(flight.pose_position_m, GatePose(pos, _quat_wxyz(q)))
+        inside = signed_distance(local, obstacle, gradient=False) < 0
+        clearance[inside, j] = 0.0
     hit = clearance <= 0
     i_min = int(np.argmin(clearance.min(axis=1)))
     return {
@@ -206,6 +217,17 @@ class ReplayReport:
     warnings: list = field(default_factory=list)
 
 
+def _binding_rows(r, active: np.ndarray, config) -> np.ndarray:
+    """(k, G) bool: the gate's certificate is tight at the safe command, or the gate is in collision."""
+    from .barrier import sbc_rows
+
+    d = np.where(active & (r.d >= 0), r.d, 0.0)
+    A, b = sbc_rows(d, r.grad, config)
+    slack = np.einsum("kgi,ki->kg", A, r.u) - b
+    tol = 1e-7 * (1.0 + np.abs(b))
+    return active & ((slack <= tol) | (r.d < 0))
+
+
 def _closed_loop(filt, al: Aligned) -> np.ndarray:
     """Re-integrate x[k+1] = x[k] + dt u*[k] from the first pose, filtering the logged nominal at the new x."""
     from .pose import GatePose
@@ -234,7 +256,7 @@ def replay_log(
     from .atomic import atomic_path, check_writable
     from .barrier import FilterConfig, FilterStatus, SafetyFilter
     from .distance_map import DistanceMap
-    from .logs import DEFAULT_TOPICS, LogWriter, iter_log_messages, read_log
+    from .logs import DEFAULT_TOPICS, LogWarning, LogWriter, iter_log_messages, read_log
     from .pose import GatePose
 
     for p in (out, report_path, plot_path):
@@ -245,8 +267,10 @@ def replay_log(
     config = config or FilterConfig()
     dmap = DistanceMap.load(map_path)
     flight = read_log(log_path, topics or DEFAULT_TOPICS)
+    for problem in flight.warnings:
+        warnings.warn(f"{log_path}: {problem}", LogWarning, stacklevel=2)
     if cmd_frame is not None:
-        flight.cmd_frame = cmd_frame
+        flight = dataclasses.replace(flight, cmd_frame=cmd_frame)
     al = align(flight, max_age_s)
     filt = SafetyFilter(dmap, config)
     G = len(al.gate_ids)
@@ -271,13 +295,14 @@ def replay_log(
         i = int(np.nanargmin(values))
         return float(values[i]), float(t_s[i])
 
+    binding = _binding_rows(r, al.gate_active, config)
     per_gate = {}
     for j, gid in enumerate(al.gate_ids):
         a = al.gate_active[:, j]
         dj = np.where(a, r.d[:, j], np.nan)
         per_gate[str(int(gid))] = {
             "steps_in_view": int(a.sum()),
-            "modified_steps": int((r.modified & a).sum()),
+            "modified_steps": int((r.modified & binding[:, j]).sum()),
             "min_distance_m": None if not a.any() else float(np.nanmin(np.maximum(dj, 0.0))),
         }
     dmin, dmin_t = at_min(d_min)
@@ -311,7 +336,10 @@ def replay_log(
     if out is not None:
         status_names = {int(s): s.name for s in FilterStatus}
         with LogWriter(out, flight.encoding, force=force) as w:
-            for msg in iter_log_messages(log_path, decode=False):
+            for name, data in flight.metadata.items():
+                w.add_metadata(name, data)
+            # read_log already reported what could not be read (flight.warnings)
+            for msg in iter_log_messages(log_path, decode=False, report=[]):
                 w.copy_message(msg)
             gid0 = int(al.gate_ids[0]) if G else -1
             for i in range(k):  # one message per step and topic
@@ -410,7 +438,14 @@ def replay_many(
     from concurrent.futures import ProcessPoolExecutor
 
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        return list(pool.map(_replay_job, tasks))
+        reports = list(pool.map(_replay_job, tasks))
+    from .logs import LogWarning
+
+    # warnings raised in the worker processes do not reach this one: repeat them here
+    for rep in reports:
+        for problem in rep.warnings:
+            warnings.warn(f"{rep.log}: {problem}", LogWarning, stacklevel=2)
+    return reports
 
 
 def render_reports(reports, console) -> None:
@@ -439,8 +474,6 @@ def render_reports(reports, console) -> None:
             tc = truth.get(gid, {}).get("min_clearance_m")
             g.add_row(gid, str(v["steps_in_view"]), str(v["modified_steps"]), fmt(v["min_distance_m"]), fmt(tc))
         console.print(g)
-    for r in reports:
-        for w in r.warnings:
-            console.print(f"[yellow]warning:[/] {escape(Path(r.log).name)}: {escape(w)}", highlight=False)
+    for r in reports:  # (warnings reach the user through the warnings module, once)
         if r.output:
             console.print(f"wrote [bold]{escape(r.output)}[/]", highlight=False)

@@ -75,6 +75,16 @@ def _package_file(ref: str, package_path: Path | None, source: Path) -> Path:
 
 
 def _geometry_parts(geom, transform: np.ndarray, source: Path, package_path: Path | None):
+    """Trimesh parts of one <geometry>; errors name the URDF."""
+    try:
+        return _geometry_parts_unnamed(geom, transform, source, package_path)
+    except MeshError as exc:
+        if exc.path is None:
+            raise MeshError(exc.detail, source) from None
+        raise
+
+
+def _geometry_parts_unnamed(geom, transform: np.ndarray, source: Path, package_path: Path | None):
     from .mesh import _trimesh_parts, box_mesh, confined_path, cylinder_mesh, sphere_mesh
 
     if geom is None or len(geom) == 0:

@@ -1,0 +1,166 @@
+"""Benchmark of ``sbc replay``: steps per second end to end, and where the time goes.
+
+Run: ``.venv/bin/python benchmarks/replay.py [--steps 200000] [--map maps/gate-inflated.h5]``
+
+The log is written directly with ``sbc_cli.logs.LogWriter`` (JSON encoding, 20 Hz): a drone
+flying a straight line along +x at 4 m/s, 0.55 m off the centre line, through a row of
+gates 10 m apart (ids cycling 0..7, so the replay sees 8 gates), each step with a pose,
+the next gate's estimate relative to the drone, and a body-frame command drifting towards
+the bar (so that the filter has work to do near every gate). Then:
+
+* **end to end**: ``replay_log(log, map, out=...)`` (read, align, filter, write the output MCAP);
+* **stages**, timed separately by calling the same library pieces:
+  decode (``read_log``), align (``replay.align``), filter (``SafetyFilter.filter`` on the
+  aligned arrays), encode (a ``LogWriter`` copying every input message and adding
+  ``/sbc/safe_cmd``, ``/sbc/diagnostics`` and ``/sbc/arrows``, one message each per step),
+  split into the copy and the three new topics.
+
+The figure is steps (commands) per second; the target is >= 100 k steps/s on a 2-core machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sbc_cli.barrier import FilterConfig, FilterStatus, SafetyFilter  # noqa: E402
+from sbc_cli.distance_map import DistanceMap  # noqa: E402
+from sbc_cli.logs import LogWriter, iter_log_messages, read_log  # noqa: E402
+from sbc_cli.pose import GatePose  # noqa: E402
+from sbc_cli.replay import align, replay_log  # noqa: E402
+
+T0 = 1_700_000_000 * 10**9
+DT_NS = 50_000_000
+SPEED = 4.0
+GATE_SPACING_M = 10.0
+LATERAL_M = 0.55  # inside the 1.5 m opening, 0.2 m from the side bar's inner face
+
+
+def write_flight(path: Path, steps: int) -> None:
+    """The straight-line flight of the module docstring, ``steps`` commands."""
+    dt = DT_NS / 1e9
+    x = np.arange(steps) * SPEED * dt - 5.0
+    nxt = np.floor(x / GATE_SPACING_M).astype(np.int64) + 1  # the next gate ahead
+    gate_x = nxt * GATE_SPACING_M
+    ident = (0.0, 0.0, 0.0, 1.0)
+    with LogWriter(path, "json", force=True) as w:
+        for i in range(steps):
+            t = T0 + i * DT_NS
+            pos = (float(x[i]), LATERAL_M, 2.0)
+            w.write_pose(t, pos, ident)
+            rel = (float(gate_x[i] - x[i]), -LATERAL_M, 0.0)  # drone frame = world frame (yaw 0)
+            w.write_gate_estimate(t, int(nxt[i] % 8), rel, ident, "drone",
+                                  translation_bound_m=(0.25, 0.25, 0.15), yaw_bound_deg=8.0)  # fmt: skip
+            w.write_command(t, (SPEED, 0.3, 0.0), "body")
+
+
+def encode(out: Path, log: Path, flight, al, r, u_out) -> tuple[float, float]:
+    """What replay_log writes, timed in two parts: (copy of the input, the three new topics)."""
+    status_names = {int(s): s.name for s in FilterStatus}
+    k = len(al.time_ns)
+    G = len(al.gate_ids)
+    d_min = np.nanmin(np.where(al.gate_active, np.maximum(r.d, 0.0), np.inf), axis=1)
+    d_min = np.where(np.isinf(d_min), np.nan, d_min)
+    h_min = np.nanmin(np.where(al.gate_active & np.isfinite(r.h), r.h, np.inf), axis=1)
+    h_min = np.where(np.isinf(h_min), np.nan, h_min)
+    with LogWriter(out, flight.encoding, force=True) as w:
+        t0 = time.perf_counter()
+        for msg in iter_log_messages(log, decode=False):
+            w.copy_message(msg)
+        t1 = time.perf_counter()
+        gid0 = int(al.gate_ids[0]) if G else -1
+        for i in range(k):
+            w.write_safe_command(int(al.time_ns[i]), u_out[i], flight.cmd_frame, like=flight.command_channel)
+            w.write_diagnostics(
+                int(al.time_ns[i]), d_m=float(d_min[i]), h=float(h_min[i]), margin=float(r.margin[i]),
+                modified=bool(r.modified[i]), feasible=bool(r.feasible[i]),
+                status=status_names[int(r.status[i])], gate_id=gid0 if G == 1 else -1,
+            )  # fmt: skip
+            w.write_scene_arrows(int(al.time_ns[i]), al.position_m[i], al.u_nominal_world[i], r.u[i])
+        t2 = time.perf_counter()
+    t3 = time.perf_counter()  # finish: the last chunk, the summary, the atomic rename
+    return t1 - t0, (t2 - t1) + (t3 - t2)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--steps", type=int, default=200_000, help="commands in the log (default 200000)")
+    ap.add_argument("--map", type=Path, default=ROOT / "maps" / "gate-inflated.h5", help="map (.h5)")
+    ap.add_argument("--workdir", type=Path, default=None, help="where to write the logs (default: a temp dir)")
+    args = ap.parse_args(argv)
+    if args.steps < 10:
+        ap.error("--steps must be >= 10")
+    tmp = tempfile.TemporaryDirectory() if args.workdir is None else None
+    work = Path(tmp.name) if tmp else args.workdir
+    work.mkdir(parents=True, exist_ok=True)
+    map_path = args.map
+    if not map_path.exists():
+        from sbc_cli.build import build_map
+
+        map_path = work / "gate.h5"
+        print(f"{args.map} not found: building a 0.1 m map of the sample gate at {map_path}")
+        build_map(map_path, resolution_m=0.1, force=True)
+    log, out = work / "bench.mcap", work / "bench-safe.mcap"
+    n = args.steps
+    print(f"cpus: {os.cpu_count()}, map: {map_path} ({DistanceMap.load(map_path).grid.shape} nodes)")
+
+    t = time.perf_counter()
+    write_flight(log, n)
+    t_write = time.perf_counter() - t
+    print(f"wrote {log.name}: {n:,} steps ({3 * n:,} messages, {log.stat().st_size / 2**20:.1f} MiB) in {t_write:.2f} s")
+
+    # warm-up on a short log: imports and compiled kernels
+    warm = work / "warm.mcap"
+    write_flight(warm, 200)
+    replay_log(warm, map_path, out=work / "warm-safe.mcap", force=True)
+
+    t = time.perf_counter()
+    rep = replay_log(log, map_path, out=out, force=True)
+    t_total = time.perf_counter() - t
+    assert rep.steps == n, rep.steps
+
+    # the stages, separately
+    t = time.perf_counter()
+    flight = read_log(log)
+    t_decode = time.perf_counter() - t
+    t = time.perf_counter()
+    al = align(flight)
+    t_align = time.perf_counter() - t
+    dmap = DistanceMap.load(map_path)
+    filt = SafetyFilter(dmap, FilterConfig())
+    poses = [GatePose(al.gate_position_m[:, j], al.gate_quat_wxyz[:, j]) for j in range(len(al.gate_ids))]
+    t = time.perf_counter()
+    r = filt.filter(al.position_m, al.u_nominal_world, poses, active=al.gate_active)
+    t_filter = time.perf_counter() - t
+    u_out = r.u  # world frame == body frame here (yaw 0)
+    t_copy, t_new = encode(work / "bench-enc.mcap", log, flight, al, r, u_out)
+
+    parts = {"decode (read_log)": t_decode, "align": t_align, "filter (SafetyFilter.filter)": t_filter,
+             "encode: copy input": t_copy, "encode: 3 new topics": t_new}  # fmt: skip
+    s = sum(parts.values())
+    print()
+    print(f"replay_log end to end: {t_total:.2f} s for {n:,} steps = {n / t_total:,.0f} steps/s "
+          f"({rep.modified_steps:,} modified, {len(al.gate_ids)} gates)")  # fmt: skip
+    print(f"{'stage':32s} {'s':>8s} {'share':>7s} {'steps/s':>12s}")
+    for name, v in parts.items():
+        print(f"{name:32s} {v:8.2f} {100 * v / s:6.1f}% {n / v:12,.0f}")
+    print(f"{'sum of stages':32s} {s:8.2f} {'':7s} {n / s:12,.0f}")
+    target = 100_000
+    verdict = "meets" if n / t_total >= target else "MISSES"
+    print(f"\nend to end {n / t_total:,.0f} steps/s {verdict} the {target:,} steps/s target")
+    if tmp:
+        tmp.cleanup()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
