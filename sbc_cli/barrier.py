@@ -261,8 +261,8 @@ class SafetyFilter:
         self.dmap = dmap
         self.config = FilterConfig() if config is None else config
 
-    def _sample(self, position_world, gate_poses):
-        """d (N, G), grad_world (N, G, 3), collision (N, G), in_map (N, G)."""
+    def _sample(self, position_world, gate_poses, active):
+        """d (N, G), grad_world (N, G, 3), collision (N, G), in_map (N, G); only ``active`` entries are sampled."""
         N = position_world.shape[0]
         G = len(gate_poses)
         d = np.full((N, G), np.nan)
@@ -272,18 +272,28 @@ class SafetyFilter:
         for j, pose in enumerate(gate_poses):  # loop over gates, never over states
             if not isinstance(pose, GatePose):
                 raise InputError(f"gate_poses[{j}] is not a GatePose")
-            p_gate = np.broadcast_to(gate_from_world_points(position_world, pose), (N, 3))
+            idx = np.flatnonzero(active[:, j])
+            if len(idx) == 0:
+                continue
+            if pose.batch_shape == ():
+                sub = pose
+            else:
+                bt = np.broadcast_to(pose.position_m, (N, 3))[idx]
+                bq = np.broadcast_to(pose.quaternion_wxyz, (N, 4))[idx]
+                sub = GatePose(bt, bq)
+            p_gate = np.broadcast_to(gate_from_world_points(position_world[idx], sub), (len(idx), 3))
             s = self.dmap.sample(p_gate, certified=self.config.certified)
-            inm = np.broadcast_to(np.asarray(s.in_map, dtype=bool), (N,))
-            col = np.broadcast_to(np.asarray(s.collision, dtype=bool), (N,)) & inm
-            dist = np.broadcast_to(np.asarray(s.distance, dtype=float), (N,))
-            g = world_from_gate_vectors(np.broadcast_to(np.asarray(s.gradient, dtype=float), (N, 3)), pose)
-            inmap[:, j] = inm
+            n = len(idx)
+            inm = np.broadcast_to(np.asarray(s.in_map, dtype=bool), (n,))
+            col = np.broadcast_to(np.asarray(s.collision, dtype=bool), (n,)) & inm
+            dist = np.broadcast_to(np.asarray(s.distance, dtype=float), (n,))
+            g = world_from_gate_vectors(np.broadcast_to(np.asarray(s.gradient, dtype=float), (n, 3)), sub)
+            inmap[idx, j] = inm
             # contact (d == 0) is treated as collision: no row can push out along 2 d g = 0
             col = col | (inm & (dist <= 0))
-            coll[:, j] = col
-            d[:, j] = np.where(col, -1.0, dist)
-            grad[:, j] = g
+            coll[idx, j] = col
+            d[idx, j] = np.where(col, -1.0, dist)
+            grad[idx, j] = g
         return d, grad, coll, inmap
 
     def filter(self, position_world, u_nominal_world, gate_poses: Sequence[GatePose], active=None) -> FilterResult:
@@ -317,20 +327,26 @@ class SafetyFilter:
             raise InputError("position_world or u_nominal_world contains NaN or infinite values")
         cfg = self.config
         N, G = x.shape[0], len(gate_poses)
-        d, grad, coll, inmap = self._sample(x, gate_poses)
         if active is not None:
             act = np.asarray(active, dtype=bool)
             if act.shape != (N, G):
                 raise InputError(f"active must have shape {(N, G)}, got {act.shape}")
-            coll = coll & act
-            d = np.where(act, d, np.nan)
         else:
             act = np.ones((N, G), dtype=bool)
+        d, grad, coll, inmap = self._sample(x, gate_poses, act)
         rowok = act & ~coll
         A, b = sbc_rows(np.where(rowok, d, 0.0), grad, cfg)
         A[~rowok] = 0.0  # void rows (0 >= 0) for gates not in view or in collision
         b[~rowok] = 0.0
-        u, qst = solve_sbc_qp(A, b, u0, cfg.alpha_mps)
+        # The solver's cost grows with the rows per state: pass only as many columns as
+        # the busiest state has live rows (live rows first, void rows dropped).
+        m_live = int(rowok.sum(axis=1).max()) if G else 0
+        if m_live < G:
+            order = np.argsort(~rowok, axis=1, kind="stable")[:, :m_live]
+            u, qst = solve_sbc_qp(np.take_along_axis(A, order[..., None], axis=1), np.take_along_axis(b, order, axis=1),
+                                  u0, cfg.alpha_mps)  # fmt: skip
+        else:
+            u, qst = solve_sbc_qp(A, b, u0, cfg.alpha_mps)
         status = qst.astype(np.int8)
         incoll = coll.any(axis=1)
         if incoll.any():
