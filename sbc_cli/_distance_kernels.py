@@ -72,7 +72,7 @@ def centre_distances(centres, tris):
 @njit(cache=True, parallel=True)
 def cell_distances(
     ps, fstart, fcount, fcentre, fradius, fcoarse, ccentre, cptr, cidx, cdist, tris,
-    closed, faces, face_normals, vertex_normals, edge_normals, face_edges, out_d, out_g,
+    closed, faces, face_normals, vertex_normals, edge_normals, face_edges, out_index, out_d, out_g,
 ):  # fmt: skip
     """Exact distance and gradient of every point, cell by cell.
 
@@ -83,7 +83,8 @@ def cell_distances(
     distances go to the lowest triangle index. When ``closed``, the sign is that of ``(p - q) . N`` with ``N`` the
     angle-weighted pseudo-normal of the closest feature; otherwise ``out_d`` is unsigned
     and the caller applies the sign. ``out_g = sign (p - q) / |p - q|``, or the unit
-    feature normal on the surface.
+    feature normal on the surface. Point ``i`` is written at ``out_index[i]`` of the
+    outputs (skipped where it is negative: padding).
     """
     for f in prange(fstart.shape[0]):
         c = fcoarse[f]
@@ -122,18 +123,25 @@ def cell_distances(
             rp = math.sqrt((px - cx0) ** 2 + (py - cy0) ** 2 + (pz - cz0) ** 2)
             best = np.inf
             bk = surv[0]
+            s = t = 0.0
+            region = 0
             for j in range(ns):
                 # d_k(p) >= d_k(centre) - |p - centre|, and later survivors only grow
                 lb = sdc[j] - rp
                 if lb > 0.0 and lb * lb > best * (1.0 + CULL_EPS) + CULL_EPS:
                     break
                 k = surv[j]
-                d2 = closest(px, py, pz, tris[k])[0]
+                tk = tris[k]
+                # the distance to the triangle's plane is a lower bound: skip if it loses
+                h = (px - tk[0]) * tk[3] + (py - tk[1]) * tk[4] + (pz - tk[2]) * tk[5]
+                if h * h > best:
+                    continue
+                d2, sk, tk2, rk = closest(px, py, pz, tk)
                 if d2 < best or (d2 == best and k < bk):
                     best = d2
                     bk = k
+                    s, t, region = sk, tk2, rk
             tri = tris[bk]
-            d2, s, t, region = closest(px, py, pz, tri)
             dx = px - (tri[0] + s * tri[6] + t * tri[9])
             dy = py - (tri[1] + s * tri[7] + t * tri[10])
             dz = pz - (tri[2] + s * tri[8] + t * tri[11])
@@ -150,16 +158,19 @@ def cell_distances(
             if closed and dx * nx + dy * ny + dz * nz < 0.0:
                 sign = -1.0
             dist = math.sqrt(dx * dx + dy * dy + dz * dz)
-            out_d[i] = sign * dist
+            o = out_index[i]
+            if o < 0:
+                continue
+            out_d[o] = sign * dist
             if dist > 1e-300:
-                out_g[i, 0] = sign * dx / dist
-                out_g[i, 1] = sign * dy / dist
-                out_g[i, 2] = sign * dz / dist
+                out_g[o, 0] = sign * dx / dist
+                out_g[o, 1] = sign * dy / dist
+                out_g[o, 2] = sign * dz / dist
             else:
                 nn = max(math.sqrt(nx * nx + ny * ny + nz * nz), 1e-300)
-                out_g[i, 0] = nx / nn
-                out_g[i, 1] = ny / nn
-                out_g[i, 2] = nz / nn
+                out_g[o, 0] = nx / nn
+                out_g[o, 1] = ny / nn
+                out_g[o, 2] = nz / nn
 
 
 @njit(cache=True, parallel=True)

@@ -156,23 +156,24 @@ class SurfaceQuery:
         fstart = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
         fcount = np.diff(np.r_[fstart, n])
         fcell = cell[order[fstart]]
-        d, g = self._cells(ps, fstart, fcount, fcell)
         out_d = np.empty(n)
         out_g = np.empty((n, 3))
-        out_d[order] = d
-        out_g[order] = g
+        self._cells(ps, fstart, fcount, fcell, order, out_d, out_g)
         return out_d, out_g
 
-    def _cells(self, ps, fstart, fcount, fcell):
+    def _cells(self, ps, fstart, fcount, fcell, out_index, out_d, out_g, flo=None, fhi=None):
         """Distances of points ``ps`` (n, 3) grouped in fine cells (CSR ``fstart``, ``fcount``).
 
         ``fcell`` (f, 3) are the fine cells' integer coordinates; coarse cells group
-        ``_COARSE_CELLS`` of them per axis.
+        ``_COARSE_CELLS`` of them per axis. Point ``i``'s distance and gradient go to
+        ``out_d[out_index[i]]`` and ``out_g[out_index[i]]`` (skipped where negative).
+        ``flo``, ``fhi`` (f, 3) are the cells' bounding boxes when the caller knows them.
         """
         from . import _distance_kernels as K
 
-        flo = np.minimum.reduceat(ps, fstart, axis=0)
-        fhi = np.maximum.reduceat(ps, fstart, axis=0)
+        if flo is None:
+            flo = np.minimum.reduceat(ps, fstart, axis=0)
+            fhi = np.maximum.reduceat(ps, fstart, axis=0)
         coarse = fcell // _COARSE_CELLS
         cdim = coarse.max(axis=0) + 1
         ckey = (coarse[:, 0] * cdim[1] + coarse[:, 1]) * cdim[2] + coarse[:, 2]
@@ -191,9 +192,6 @@ class SurfaceQuery:
         order = np.lexsort((cols, dc[rows, cols], rows))
         rows, cidx, cdist = rows[order], cols[order], dc[rows[order], cols[order]]
         cptr = np.r_[0, np.cumsum(np.bincount(rows, minlength=nc))]
-        n = len(ps)
-        d = np.empty(n)
-        g = np.empty((n, 3))
         closed = self.pseudonormal_sign
         empty_i, empty_f = np.zeros((1, 3), np.int64), np.zeros((1, 3))
         K.cell_distances(
@@ -202,14 +200,16 @@ class SurfaceQuery:
             np.ascontiguousarray(cdist), self.tris, closed,
             self.obstacle.faces, self.face_normals,
             self.vertex_normals if closed else empty_f, self.edge_normals if closed else empty_f,
-            self.face_edges if closed else empty_i, d, g,
+            self.face_edges if closed else empty_i, out_index, out_d, out_g,
         )  # fmt: skip
         if not closed:
-            sign = np.where(winding_number(ps, self.obstacle) > 0.5, -1.0, 1.0)
-            d *= sign
-            on = d == 0
-            g[~on] *= sign[~on, None]
-        return d, g
+            # the kernel wrote unsigned values; the winding number decides the sign
+            valid = out_index >= 0
+            sign = np.where(winding_number(ps[valid], self.obstacle) > 0.5, -1.0, 1.0)
+            idx = out_index[valid]
+            out_d[idx] *= sign
+            flip = out_d[idx] != 0
+            out_g[idx[flip]] *= sign[flip, None]
 
 
 def winding_number(points, obstacle: Obstacle) -> np.ndarray:
@@ -266,15 +266,18 @@ def esdf_on_grid(
     x_all = _padded_axis(grid.axis(0), B)
     for x0 in range(0, nx, slab):
         sl = slice(x0, min(nx, x0 + slab))
-        xs = x_all[x0 : x0 + -(-(sl.stop - x0) // B) * B]
-        ps, cells = _block_points(xs, ys, zs, B)
+        sx = sl.stop - x0
+        xs = x_all[x0 : x0 + -(-sx // B) * B]
+        ps, cells, index = _block_points(xs, ys, zs, B, (sx, ny, nz))
         m = len(ps)
-        d, g = query._cells(ps, np.arange(0, m, B**3), np.full(m // B**3, B**3), cells)
-        shape = (len(xs) // B, len(ys) // B, len(zs) // B, B, B, B)
-        d = d.reshape(shape).transpose(0, 3, 1, 4, 2, 5).reshape(len(xs), len(ys), len(zs))
-        g = g.reshape(*shape, 3).transpose(0, 3, 1, 4, 2, 5, 6).reshape(len(xs), len(ys), len(zs), 3)
-        d = d[: sl.stop - x0, :ny, :nz].astype(np.float32)
-        g = g[: sl.stop - x0, :ny, :nz].astype(np.float32)
+        d = np.empty(sx * ny * nz, np.float32)
+        g = np.empty((sx * ny * nz, 3), np.float32)
+        # cell boxes from the axes: cell (i, j, k) spans nodes B i .. B i + B - 1
+        lo = np.stack([xs[cells[:, 0] * B], ys[cells[:, 1] * B], zs[cells[:, 2] * B]], axis=1)
+        hi = np.stack([xs[cells[:, 0] * B + B - 1], ys[cells[:, 1] * B + B - 1], zs[cells[:, 2] * B + B - 1]], axis=1)
+        query._cells(ps, np.arange(0, m, B**3), np.full(m // B**3, B**3), cells, index, d, g, lo, hi)
+        d = d.reshape(sx, ny, nz)
+        g = g.reshape(sx, ny, nz, 3)
         if consume is None:
             full[0][sl], full[1][sl] = d, g
         else:
@@ -289,13 +292,23 @@ def _padded_axis(axis: np.ndarray, block: int) -> np.ndarray:
     return np.r_[axis, axis[-1] + step * np.arange(1, n - len(axis) + 1)]
 
 
-def _block_points(xs, ys, zs, block: int):
-    """Points of the box ``xs x ys x zs`` ordered cell by cell (cells of block^3 nodes), and cell coordinates."""
+def _block_points(xs, ys, zs, block: int, shape):
+    """Points of the box ``xs x ys x zs`` ordered cell by cell (cells of block^3 nodes).
+
+    Returns the points (n, 3), the cells' integer coordinates (f, 3), and each point's
+    flat index in an array of ``shape`` (the unpadded box), -1 for padding.
+    """
     B = block
     bx, by, bz = len(xs) // B, len(ys) // B, len(zs) // B
-    X = np.broadcast_to(xs.reshape(bx, 1, 1, B, 1, 1), (bx, by, bz, B, B, B))
-    Y = np.broadcast_to(ys.reshape(1, by, 1, 1, B, 1), (bx, by, bz, B, B, B))
-    Z = np.broadcast_to(zs.reshape(1, 1, bz, 1, 1, B), (bx, by, bz, B, B, B))
-    ps = np.stack([X, Y, Z], axis=-1).reshape(-1, 3)
+    full = (bx, by, bz, B, B, B)
+    ix = (np.arange(bx)[:, None] * B + np.arange(B)[None, :]).reshape(bx, 1, 1, B, 1, 1)
+    iy = (np.arange(by)[:, None] * B + np.arange(B)[None, :]).reshape(1, by, 1, 1, B, 1)
+    iz = (np.arange(bz)[:, None] * B + np.arange(B)[None, :]).reshape(1, 1, bz, 1, 1, B)
+    ps = np.empty((*full, 3))
+    ps[..., 0] = xs[ix]
+    ps[..., 1] = ys[iy]
+    ps[..., 2] = zs[iz]
+    sx, ny, nz = shape
+    index = np.where((ix < sx) & (iy < ny) & (iz < nz), (ix * ny + iy) * nz + iz, -1).reshape(-1)
     cells = np.stack(np.meshgrid(np.arange(bx), np.arange(by), np.arange(bz), indexing="ij"), axis=-1).reshape(-1, 3)
-    return ps, cells
+    return ps.reshape(-1, 3), cells, index
