@@ -17,8 +17,9 @@ trial: *safe* (no collision), *success* (percentage of the ``laps * 8`` gates fl
 through) and the minimum distance from the drone to the next gate (0 on collision).
 
 Every trial of the same track and level sees the same track and the same noise draws
-(common random numbers, seeded from ``seed``, level and track), so methods are compared
-on equal terms, and a run is reproducible whatever the executor.
+(common random numbers, seeded from ``seed``, the level's value and the track index), so
+methods are compared on equal terms, a track does not depend on which other levels run,
+and a run is reproducible whatever the executor.
 """
 
 from __future__ import annotations
@@ -121,7 +122,9 @@ class TrialResult:
 
 def _trial_rngs(spec: TrialSpec):
     """Track, simulator and lookahead-perception generators: the same for every method of a track."""
-    ss = np.random.SeedSequence([spec.seed, spec.level_index, spec.track_index])
+    # seeded by the level's value (mm), not its position in --levels, so a track is the
+    # same whichever other levels run
+    ss = np.random.SeedSequence([spec.seed, int(round(spec.level_m * 1000)), spec.track_index])
     t, s, extra = ss.spawn(3)
     return np.random.default_rng(t), np.random.default_rng(s), np.random.default_rng(extra)
 
