@@ -308,3 +308,82 @@ def test_inputs_are_not_modified():
         A0, b0, u00 = A.copy(), b.copy(), u0.copy()
         solve_sbc_qp(A, b, u0, 1.0)
         assert (A == A0).all() and (b == b0).all() and (u0 == u00).all()
+
+
+# --------------------------------------------------------------- the predicted fast path
+
+
+def _fast_path_problems(kind, seed, N, m):
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(N, m, 3))
+    b = rng.normal(size=(N, m))
+    u0 = 2 * rng.normal(size=(N, 3))
+    alpha = rng.uniform(0.2, 2.0, size=N)
+    if kind == "barrier":  # the shape of benchmarks/filter.py: mostly 0-2 active rows
+        g = A / np.linalg.norm(A, axis=2, keepdims=True)
+        d = rng.uniform(0.5, 3.0, size=(N, m))
+        A = 2 * d[..., None] * g
+        b = -(d**2 - 0.25) + 0.2 * d * np.abs(g).sum(axis=2)
+        u0 = u0 * 0.6
+        alpha = np.full(N, 2.0)
+    elif kind == "parallel":  # rows 0 and 1 within 1e-12..1e-1 of parallel, or duplicates
+        A[:, 1] = A[:, 0] * rng.uniform(0.5, 2, (N, 1)) + rng.normal(size=(N, 3)) * 10 ** rng.uniform(-12, -1, (N, 1))
+        A[: N // 10, 2 % m] = A[: N // 10, 0]
+    elif kind == "void":
+        A[rng.uniform(size=(N, m)) < 0.2] = 0.0
+    elif kind == "integer":  # exact ties, axis cases, u0 = 0
+        A = rng.integers(-2, 3, (N, m, 3)).astype(float)
+        b = rng.integers(-2, 3, (N, m)).astype(float)
+        u0 = rng.integers(-3, 4, (N, 3)).astype(float)
+        alpha = rng.integers(0, 4, N).astype(float)
+    return A, b, u0, alpha
+
+
+@pytest.mark.parametrize("kind", ["random", "barrier", "parallel", "void", "integer"])
+@pytest.mark.parametrize("m", [2, 3, 4, 6])
+def test_predicted_path_equals_full_enumeration(kind, m):
+    # the fast path only chooses which candidate to form; the answer is the full enumeration's
+    from sbc_cli import qp
+
+    A, b, u0, alpha = _fast_path_problems(kind, 100 * m + len(kind), 4000, m)
+    n, beta, _ = qp._normalise_rows(A, b)
+    u0c = np.ascontiguousarray(u0.T)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        uf, ff, mf = qp._solve_predicted(n, beta, u0c, alpha)
+        ue, fe, me = qp._enumerate(n, beta, u0c, alpha, use_ball=True)
+    assert (ff == fe).all() and (mf == me).all()
+    assert (uf[:, mf] == u0c[:, mf]).all()
+    np.testing.assert_allclose(uf[:, ff], ue[:, ff], atol=1e-9)
+
+
+def test_predicted_path_takes_most_problems(monkeypatch):
+    # performance guard: on barrier-shaped problems only a few go to the full enumeration
+    from sbc_cli import qp
+
+    sizes = []
+    full = qp._enumerate
+
+    def counting(n, *args, **kwargs):
+        sizes.append(n.shape[2])
+        return full(n, *args, **kwargs)
+
+    monkeypatch.setattr(qp, "_enumerate", counting)
+    A, b, u0, alpha = _fast_path_problems("barrier", 5, 20000, 4)
+    u, status = solve_sbc_qp(A, b, u0, alpha)
+    assert sum(sizes) < 0.1 * len(b)
+    worst = max(kkt_residual(A[k], b[k], u0[k], alpha[k], u[k]) for k in range(0, len(b), 20) if status[k] != 2)
+    assert worst <= KKT_TOL
+
+
+@pytest.mark.parametrize("scale", [1e-200, 1e-140, 1e140, 1e200])
+def test_row_scaling_is_exact_at_extreme_norms(scale):
+    # |a|^2 outside [1e-250, 1e250] takes the max-scaled normalisation; same answers
+    A, b, u0, alpha = random_problems(21, 500, 3)
+    u, status = solve_sbc_qp(A, b, u0, alpha)
+    As = A.copy()
+    As[:, 1] *= scale  # one row per problem rescaled (the problem is invariant)
+    bs = b.copy()
+    bs[:, 1] *= scale
+    us, ss = solve_sbc_qp(As, bs, u0, alpha)
+    assert (ss == status).all()
+    np.testing.assert_allclose(us, u, atol=1e-9)
