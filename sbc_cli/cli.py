@@ -351,6 +351,9 @@ def replay_cmd(
     ] = "sphere:0.25",
     closed_loop: Annotated[bool, typer.Option("--closed-loop", help="Re-integrate the flight with the safe commands.")] = False,
     jobs: Annotated[int, typer.Option("--jobs", help="Logs replayed in parallel.")] = 1,
+    dask: Annotated[
+        Optional[str], typer.Option("--dask", help="Replay on this Dask scheduler (its workers must see the paths).")
+    ] = None,
     gamma: Annotated[float, _GAMMA] = 10.0,
     radius_m: Annotated[float, _RADIUS] = 0.3,
     alpha_mps: Annotated[float, _ALPHA] = 5.0,
@@ -365,11 +368,17 @@ def replay_cmd(
 
     config = _filter_config(gamma, radius_m, alpha_mps, noise_box_mps, noise_ball_mps)
     topics = LogTopics(pose=pose_topic, command=cmd_topic, gate=gate_topic or None, truth=truth_topic or None)
-    reports = replay_many(
-        logs, map_path, out=out, report_path=report, plot_path=plot, out_dir=out_dir, topics=topics, config=config,
-        max_age_s=max_age_s, body=parse_body(body) if body else None, closed_loop=closed_loop, force=force,
-        cmd_frame=cmd_frame, jobs=jobs,
-    )  # fmt: skip
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(TextColumn("replaying"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                  console=err_console, transient=True, disable=as_json or not err_console.is_terminal) as bar:  # fmt: skip
+        task = bar.add_task("replay", total=None)
+        reports = replay_many(
+            logs, map_path, out=out, report_path=report, plot_path=plot, out_dir=out_dir, topics=topics,
+            config=config, max_age_s=max_age_s, body=parse_body(body) if body else None, closed_loop=closed_loop,
+            force=force, cmd_frame=cmd_frame, jobs=jobs, dask_address=dask,
+            progress=lambda done, total: bar.update(task, completed=done, total=total),
+        )  # fmt: skip
     if as_json:
         from dataclasses import asdict
 

@@ -253,52 +253,12 @@ def trial_specs(cfg: ExperimentConfig) -> list[TrialSpec]:
 
 # ----------------------------------------------------------------------------- executors
 
-_WORKER_MAPS: dict = {}
-
-
-def _init_worker(maps):
-    _WORKER_MAPS.update(maps)
-
-
-def _run_in_worker(spec):
-    return run_trial(spec, _WORKER_MAPS)
-
 
 def _execute(specs, maps, jobs: int, dask_address: str | None, progress=None):
-    """Run the trials locally (processes) or on a Dask cluster; results in the order of ``specs``."""
-    results = [None] * len(specs)
-    if dask_address:
-        try:
-            from distributed import Client, as_completed
-        except ImportError:
-            raise InputError("--dask needs the 'dask' extra: pip install 'sbc-cli[dask]'") from None
-        try:
-            client = Client(dask_address, timeout="10s")
-        except Exception as exc:
-            raise InputError(f"cannot connect to the Dask scheduler at {dask_address}: {exc}") from None
-        with client:
-            shared = client.scatter(maps, broadcast=True)
-            futures = {client.submit(run_trial, s, shared, pure=False): i for i, s in enumerate(specs)}
-            for fut in as_completed(futures):
-                results[futures[fut]] = fut.result()
-                if progress:
-                    progress()
-        return results
-    if jobs <= 1:
-        for i, s in enumerate(specs):
-            results[i] = run_trial(s, maps)
-            if progress:
-                progress()
-        return results
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    """Run the trials (serially, in processes or on Dask); results in the order of ``specs``."""
+    from .executor import run_tasks
 
-    with ProcessPoolExecutor(max_workers=jobs, initializer=_init_worker, initargs=(maps,)) as pool:
-        futures = {pool.submit(_run_in_worker, s): i for i, s in enumerate(specs)}
-        for fut in as_completed(futures):
-            results[futures[fut]] = fut.result()
-            if progress:
-                progress()
-    return results
+    return run_tasks(run_trial, specs, maps, jobs=jobs, dask_address=dask_address, progress=progress)
 
 
 # ----------------------------------------------------------------------------- results

@@ -250,9 +250,12 @@ def _closed_loop(filt, al: Aligned) -> np.ndarray:
 def replay_log(
     log_path, map_path, out=None, report_path=None, plot_path=None, topics=None, config=None,
     max_age_s: float = 0.25, body: BodyShape | None = None, closed_loop: bool = False, force: bool = False,
-    cmd_frame: str | None = None,
+    cmd_frame: str | None = None, progress=None,
 ) -> ReplayReport:  # fmt: skip
-    """Replay ``log_path`` through the filter with the map ``map_path`` (see the module docstring)."""
+    """Replay ``log_path`` through the filter with the map ``map_path`` (see the module docstring).
+
+    ``progress(done, total)`` is called as the output log is written (steps).
+    """
     from .atomic import atomic_path, check_writable
     from .barrier import FilterConfig, FilterStatus, SafetyFilter
     from .distance_map import DistanceMap
@@ -343,6 +346,8 @@ def replay_log(
                 w.copy_message(msg)
             gid0 = int(al.gate_ids[0]) if G else -1
             for i in range(k):  # one message per step and topic
+                if progress is not None and i % 2000 == 0:
+                    progress(i, k)
                 w.write_safe_command(int(al.time_ns[i]), u_out[i], flight.cmd_frame, like=flight.command_channel)
                 w.write_diagnostics(
                     int(al.time_ns[i]), d_m=float(d_min[i]), h=float(h_min[i]), margin=float(r.margin[i]),
@@ -404,24 +409,34 @@ def _plot(path, al, r, t_s, d_min, h_min, loop, config, force):
     plt.close(fig)
 
 
-def _replay_job(args):
-    log, kwargs = args
+def _replay_job(task, _context=None):
+    log, kwargs = task
     return replay_log(log, **kwargs)
 
 
 def replay_many(
-    logs, map_path, out=None, report_path=None, plot_path=None, out_dir=None, jobs: int = 1, **kwargs
-) -> list[ReplayReport]:
-    """Replay one log (explicit outputs) or several (outputs named after each log in ``out_dir``), ``jobs`` at a time."""
+    logs, map_path, out=None, report_path=None, plot_path=None, out_dir=None, jobs: int = 1,
+    dask_address: str | None = None, progress=None, **kwargs,
+) -> list[ReplayReport]:  # fmt: skip
+    """Replay one log (explicit outputs) or several (outputs named after each log in ``out_dir``).
+
+    Several logs run ``jobs`` at a time in local processes, or on the Dask cluster at
+    ``dask_address`` (its workers must see the same paths), through the executor that
+    ``sbc experiment`` uses. ``progress(done, total)`` counts steps of a single log, or
+    logs of several.
+    """
+    from .executor import run_tasks
+
     logs = [Path(p) for p in logs]
     if not logs:
         raise InputError("no log given")
     if jobs < 1:
         raise InputError(f"--jobs must be >= 1, got {jobs}")
-    if len(logs) == 1 and out_dir is None:
-        return [replay_log(logs[0], map_path, out=out, report_path=report_path, plot_path=plot_path, **kwargs)]
+    if len(logs) == 1 and out_dir is None and dask_address is None:
+        return [replay_log(logs[0], map_path, out=out, report_path=report_path, plot_path=plot_path,
+                           progress=progress, **kwargs)]  # fmt: skip
     if out is not None or report_path is not None or plot_path is not None:
-        raise InputError("with several logs use --out-dir instead of -o/--report/--plot")
+        raise InputError("with several logs (or --dask) use --out-dir instead of -o/--report/--plot")
     if len(set(p.stem for p in logs)) != len(logs):
         raise InputError("several logs share a file name; their outputs would collide")
     tasks = []
@@ -433,18 +448,21 @@ def replay_many(
                 raise InputError(f"{out_dir}: --out-dir is not a folder")
             kw.update(out=out_dir / f"{log.stem}-safe.mcap", report_path=out_dir / f"{log.stem}-report.json")
         tasks.append((log, kw))
-    if jobs == 1:
-        return [_replay_job(t) for t in tasks]
-    from concurrent.futures import ProcessPoolExecutor
+    done = [0]
 
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        reports = list(pool.map(_replay_job, tasks))
-    from .logs import LogWarning
+    def advance():
+        done[0] += 1
+        if progress is not None:
+            progress(done[0], len(tasks))
 
-    # warnings raised in the worker processes do not reach this one: repeat them here
-    for rep in reports:
-        for problem in rep.warnings:
-            warnings.warn(f"{rep.log}: {problem}", LogWarning, stacklevel=2)
+    reports = run_tasks(_replay_job, tasks, None, jobs=jobs, dask_address=dask_address, progress=advance)
+    if jobs > 1 or dask_address:
+        from .logs import LogWarning
+
+        # warnings raised in worker processes do not reach this one: repeat them here
+        for rep in reports:
+            for problem in rep.warnings:
+                warnings.warn(f"{rep.log}: {problem}", LogWarning, stacklevel=2)
     return reports
 
 
