@@ -11,9 +11,11 @@ the bar (so that the filter has work to do near every gate). Then:
 * **end to end**: ``replay_log(log, map, out=...)`` (read, align, filter, write the output MCAP);
 * **stages**, timed separately by calling the same library pieces:
   decode (``read_log``), align (``replay.align``), filter (``SafetyFilter.filter`` on the
-  aligned arrays), encode (a ``LogWriter`` copying every input message and adding
-  ``/sbc/safe_cmd``, ``/sbc/diagnostics`` and ``/sbc/arrows``, one message each per step),
-  split into the copy and the three new topics.
+  aligned arrays), encode (a ``LogWriter`` copying every input message with
+  ``copy_log`` and adding ``/sbc/safe_cmd``, ``/sbc/diagnostics`` and ``/sbc/arrows``,
+  one message each per step, with the batched ``write_safe_commands``,
+  ``write_diagnostics_batch`` and ``write_scene_arrows_batch``), split into the copy and
+  the three new topics.
 
 The figure is steps (commands) per second; the target is >= 100 k steps/s on a 2-core machine.
 """
@@ -32,11 +34,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sbc_cli.barrier import FilterConfig, FilterStatus, SafetyFilter  # noqa: E402
+from sbc_cli.barrier import FilterConfig, SafetyFilter  # noqa: E402
 from sbc_cli.distance_map import DistanceMap  # noqa: E402
-from sbc_cli.logs import LogWriter, iter_log_messages, read_log  # noqa: E402
+from sbc_cli.logs import LogWriter, read_log  # noqa: E402
 from sbc_cli.pose import GatePose  # noqa: E402
-from sbc_cli.replay import align, replay_log  # noqa: E402
+from sbc_cli.replay import align, replay_log, step_minima, write_output  # noqa: E402
 
 T0 = 1_700_000_000 * 10**9
 DT_NS = 50_000_000
@@ -61,34 +63,6 @@ def write_flight(path: Path, steps: int) -> None:
             w.write_gate_estimate(t, int(nxt[i] % 8), rel, ident, "drone",
                                   translation_bound_m=(0.25, 0.25, 0.15), yaw_bound_deg=8.0)  # fmt: skip
             w.write_command(t, (SPEED, 0.3, 0.0), "body")
-
-
-def encode(out: Path, log: Path, flight, al, r, u_out) -> tuple[float, float]:
-    """What replay_log writes, timed in two parts: (copy of the input, the three new topics)."""
-    status_names = {int(s): s.name for s in FilterStatus}
-    k = len(al.time_ns)
-    G = len(al.gate_ids)
-    d_min = np.nanmin(np.where(al.gate_active, np.maximum(r.d, 0.0), np.inf), axis=1)
-    d_min = np.where(np.isinf(d_min), np.nan, d_min)
-    h_min = np.nanmin(np.where(al.gate_active & np.isfinite(r.h), r.h, np.inf), axis=1)
-    h_min = np.where(np.isinf(h_min), np.nan, h_min)
-    with LogWriter(out, flight.encoding, force=True) as w:
-        t0 = time.perf_counter()
-        for msg in iter_log_messages(log, decode=False):
-            w.copy_message(msg)
-        t1 = time.perf_counter()
-        gid0 = int(al.gate_ids[0]) if G else -1
-        for i in range(k):
-            w.write_safe_command(int(al.time_ns[i]), u_out[i], flight.cmd_frame, like=flight.command_channel)
-            w.write_diagnostics(
-                int(al.time_ns[i]), d_m=float(d_min[i]), h=float(h_min[i]), margin=float(r.margin[i]),
-                modified=bool(r.modified[i]), feasible=bool(r.feasible[i]),
-                status=status_names[int(r.status[i])], gate_id=gid0 if G == 1 else -1,
-            )  # fmt: skip
-            w.write_scene_arrows(int(al.time_ns[i]), al.position_m[i], al.u_nominal_world[i], r.u[i])
-        t2 = time.perf_counter()
-    t3 = time.perf_counter()  # finish: the last chunk, the summary, the atomic rename
-    return t1 - t0, (t2 - t1) + (t3 - t2)
 
 
 def main(argv=None) -> int:
@@ -141,11 +115,13 @@ def main(argv=None) -> int:
     t = time.perf_counter()
     r = filt.filter(al.position_m, al.u_nominal_world, poses, active=al.gate_active)
     t_filter = time.perf_counter() - t
-    u_out = r.u  # world frame == body frame here (yaw 0)
-    t_copy, t_new = encode(work / "bench-enc.mcap", log, flight, al, r, u_out)
+    t = time.perf_counter()
+    d_min, h_min = step_minima(al, r)
+    write_output(work / "bench-enc.mcap", log, flight, al, r, d_min, h_min, force=True)
+    t_encode = time.perf_counter() - t
 
     parts = {"decode (read_log)": t_decode, "align": t_align, "filter (SafetyFilter.filter)": t_filter,
-             "encode: copy input": t_copy, "encode: 3 new topics": t_new}  # fmt: skip
+             "encode (copy + 3 new topics)": t_encode}  # fmt: skip
     s = sum(parts.values())
     print()
     print(f"replay_log end to end: {t_total:.2f} s for {n:,} steps = {n / t_total:,.0f} steps/s "

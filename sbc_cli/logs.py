@@ -27,16 +27,21 @@ Times are integer nanoseconds (MCAP ``log_time``); quaternions are ``(x, y, z, w
 
 from __future__ import annotations
 
+import bisect
 import io
 import json
 import math
 import re
 import struct
+import sys
 import warnings
 import zlib
+from array import array
+from collections import Counter
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from functools import cache
+from itertools import accumulate, chain, repeat
 from importlib import resources
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -315,6 +320,7 @@ class _ScanState:
     stopped: str | None = None
     problems: list[str] = field(default_factory=list)
     unknown_channel: int = 0
+    generation: int = 0  # bumped whenever a schema or channel is filed
 
     def stop(self, offset: int, reason: str) -> None:
         self.stopped = f"read {self.messages} messages, stopped at byte offset {offset}: {reason}"
@@ -398,50 +404,89 @@ def _inflate(chunk, offset: int, path: Path, partial_of: int | None = None) -> b
     return data
 
 
+_RECORD_HEAD = struct.Struct("<BQ")
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log, publish
+_CHUNK_HEAD = struct.Struct("<BQQQQII")  # opcode, length, start, end, size, crc, len(compression)
+_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, length, channel id, len(records)
+
+
+def _message_tuple(body, length: int) -> tuple:
+    """(channel_id, log_time, data, publish_time, sequence) of a Message record body."""
+    if length >= 22:
+        channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(body, 0)
+        return (channel_id, log_time, bytes(body[22:length]), publish_time, sequence)
+    # too short: let mcap's parser raise what it raises for it
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Message
+
+    m = Message.read(ReadDataStream(io.BytesIO(bytes(body[:length]))), length)
+    return (m.channel_id, m.log_time, m.data, m.publish_time, m.sequence)
+
+
 def _chunk_records(data: bytes, partial: bool = False) -> list:
     """Schema, Channel and Message records inside decompressed chunk ``data``.
 
-    A record that does not fit is damage, except with ``partial`` (a cut-off chunk), where
-    the records before it are returned.
+    Messages are tuples ``(channel_id, log_time, data, publish_time, sequence)``; schemas
+    and channels are ``mcap.records`` objects. A record that does not fit is damage,
+    except with ``partial`` (a cut-off chunk), where the records before it are returned.
     """
     from mcap.data_stream import ReadDataStream
     from mcap.records import Channel, Message, Schema
 
     records, pos, end = [], 0, len(data)
+    append = records.append
+    unpack_head = _RECORD_HEAD.unpack_from
+    unpack_message = _MESSAGE_RECORD.unpack_from
     while pos < end:
+        if end - pos >= 31:  # the hot path: a whole message record, parsed in place
+            opcode, length, channel_id, sequence, log_time, publish_time = unpack_message(data, pos)
+            if opcode == _OP_MESSAGE and 22 <= length <= end - pos - 9:
+                body = pos + 31
+                pos += 9 + length
+                append((channel_id, log_time, data[body:pos], publish_time, sequence))
+                continue
         if end - pos < 9:
             if partial:
                 break
             raise _ChunkDamaged(f"{end - pos} stray bytes at the end")
-        opcode, length = struct.unpack_from("<BQ", data, pos)
+        opcode, length = unpack_head(data, pos)
         if length > end - pos - 9:
             if partial:
                 break
             raise _ChunkDamaged(f"inner record (opcode 0x{opcode:02x}) longer than the chunk")
-        stream = ReadDataStream(io.BytesIO(data[pos + 9 : pos + 9 + length]))
+        body = pos + 9
+        pos = body + length
+        if opcode not in (_OP_MESSAGE, _OP_SCHEMA, _OP_CHANNEL):
+            continue
+        stream = ReadDataStream(io.BytesIO(data[body:pos]))
         try:
-            if opcode == _OP_MESSAGE:
-                records.append(Message.read(stream, length))
+            if opcode == _OP_MESSAGE:  # shorter than its fixed fields: mcap's parser raises
+                # (a message that fits is parsed above)
+                m = Message.read(stream, length)
+                append((m.channel_id, m.log_time, m.data, m.publish_time, m.sequence))
             elif opcode == _OP_SCHEMA:
-                records.append(Schema.read(stream))
-            elif opcode == _OP_CHANNEL:
-                records.append(Channel.read(stream))
+                append(Schema.read(stream))
+            else:
+                append(Channel.read(stream))
         except Exception as exc:  # struct.error, EndOfFile, UnicodeDecodeError
             raise _ChunkDamaged(f"bad inner record (opcode 0x{opcode:02x}): {exc!r}") from exc
-        pos += 9 + length
     return records
 
 
-def _scan(path: Path, state: _ScanState) -> Iterator[Any]:
-    """Yield every Message record of the data section in file order.
+def _scan_batches(path: Path, state: _ScanState) -> Iterator[list]:
+    """Yield the Message records of the data section in file order, in lists.
 
-    Schemas, channels and metadata go into ``state``. A damaged chunk is skipped (its
-    framing is intact, so the next record can still be found); damaged framing stops the
-    scan. Either way the reason is recorded in ``state`` rather than raised, so callers
-    keep whatever was readable.
+    A message is a tuple ``(channel_id, log_time, data, publish_time, sequence)``; only
+    messages on a channel defined before them are yielded. Schemas, channels and metadata
+    go into ``state`` (a list is yielded before a schema or channel record that follows
+    messages is filed, so a consumer sees each message with the channels defined before
+    it). A damaged chunk is skipped (its framing is intact, so the next record can still
+    be found); damaged framing stops the scan. Either way the reason is recorded in
+    ``state`` rather than raised, so callers keep whatever was readable.
     """
     from mcap.data_stream import ReadDataStream
-    from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
+    from mcap.records import Channel, Chunk, Header, Metadata, Schema
 
     try:
         f = open(path, "rb")
@@ -461,7 +506,7 @@ def _scan(path: Path, state: _ScanState) -> Iterator[Any]:
             if len(head) < 9:
                 state.stop(offset, "file ends inside a record header (truncated)")
                 return
-            opcode, length = struct.unpack("<BQ", head)
+            opcode, length = _RECORD_HEAD.unpack(head)
             remaining = state.size - offset - 9
             if length > remaining:
                 why = (
@@ -473,12 +518,11 @@ def _scan(path: Path, state: _ScanState) -> Iterator[Any]:
                     recovered = 0
                     try:
                         chunk = Chunk.read(ReadDataStream(io.BytesIO(f.read(remaining))))
-                        for record in _chunk_records(
+                        records = _chunk_records(
                             _inflate(chunk, offset, path, partial_of=length), partial=True
-                        ):
-                            if isinstance(record, Message):
-                                recovered += 1
-                            yield from _keep(record, state)
+                        )
+                        recovered = sum(type(r) is tuple for r in records)
+                        yield from _file_records(records, state)
                     except LogError:
                         raise
                     except Exception:  # noqa: BLE001 - nothing more is readable
@@ -490,7 +534,7 @@ def _scan(path: Path, state: _ScanState) -> Iterator[Any]:
             stream = ReadDataStream(io.BytesIO(body))
             try:
                 if opcode == _OP_MESSAGE:
-                    records = [Message.read(stream, length)]
+                    records = [_message_tuple(body, length)]
                 elif opcode == _OP_CHUNK:
                     chunk = Chunk.read(stream)
                     (declared_data,) = struct.unpack_from(
@@ -525,25 +569,36 @@ def _scan(path: Path, state: _ScanState) -> Iterator[Any]:
             except Exception as exc:  # corrupt record body (struct.error, EndOfFile, UnicodeError)
                 state.stop(offset, f"corrupted record (opcode 0x{opcode:02x}): {exc!r}")
                 return
-            for record in records:
-                yield from _keep(record, state)
+            if records:
+                yield from _file_records(records, state)
             offset += 9 + length
 
 
-def _keep(record, state: _ScanState) -> Iterator[Any]:
-    """File a Schema or Channel in ``state``; yield a Message whose channel is known."""
-    from mcap.records import Channel, Message, Schema
+def _file_records(records: list, state: _ScanState) -> Iterator[list]:
+    """File Schemas and Channels in ``state``; yield lists of the messages on known channels."""
+    from mcap.records import Channel, Schema
 
-    if isinstance(record, Schema):
-        state.schemas[record.id] = record
-    elif isinstance(record, Channel):
-        state.channels[record.id] = record
-    elif isinstance(record, Message):
-        if record.channel_id not in state.channels:
-            state.unknown_channel += 1
-            return
-        state.messages += 1
-        yield record
+    channels = state.channels
+    batch: list = []
+    for record in records:
+        if type(record) is tuple:
+            if record[0] in channels:
+                batch.append(record)
+            else:
+                state.unknown_channel += 1
+            continue
+        if batch:  # the messages before this definition are read without it
+            state.messages += len(batch)
+            yield batch
+            batch = []
+        if isinstance(record, Schema):
+            state.schemas[record.id] = record
+        elif isinstance(record, Channel):
+            channels[record.id] = record
+        state.generation += 1
+    if batch:
+        state.messages += len(batch)
+        yield batch
 
 
 def _channel_info(state: _ScanState, channel_id: int) -> ChannelInfo:
@@ -560,6 +615,21 @@ def _channel_info(state: _ScanState, channel_id: int) -> ChannelInfo:
     )
 
 
+_json_scan = json.JSONDecoder().scan_once  # what json.loads runs, minus its wrapping
+
+
+def _json_loads(data: bytes):
+    """``json.loads(data)``, faster for the usual UTF-8 payload (same result, same errors)."""
+    try:
+        s = data.decode()
+        obj, end = _json_scan(s, 0)
+        if end == len(s):
+            return obj
+    except Exception:  # noqa: BLE001 - BOM, UTF-16/32, surrogates, whitespace, bad JSON
+        pass
+    return json.loads(data)  # json.loads decides (and words the error)
+
+
 class _Decoders:
     """Payload decoders per channel: JSON, and CDR through mcap_ros2's DecoderFactory."""
 
@@ -568,22 +638,28 @@ class _Decoders:
         self._by_channel: dict[int, Any] = {}
         self._ros = None
 
-    def decode(self, message) -> Any:
+    def decode(self, channel_id: int, data: bytes) -> Any:
         """Decode one message; raise ValueError if it cannot be."""
-        decoder = self._by_channel.get(message.channel_id)
+        decoder = self._by_channel.get(channel_id)
         if decoder is None:
-            decoder = self._make(message.channel_id)
-            self._by_channel[message.channel_id] = decoder
+            decoder = self.decoder(channel_id)
         try:
-            return decoder(message.data)
+            return decoder(data)
         except Exception as exc:  # noqa: BLE001 - a broken payload, whatever the decoder says
             raise ValueError(f"cannot decode: {exc!r}") from exc
+
+    def decoder(self, channel_id: int):
+        """The raw decoder of a channel (it raises whatever it raises on a broken payload)."""
+        decoder = self._by_channel.get(channel_id)
+        if decoder is None:
+            decoder = self._by_channel[channel_id] = self._make(channel_id)
+        return decoder
 
     def _make(self, channel_id: int):
         channel = self._state.channels[channel_id]
         schema = self._state.schemas.get(channel.schema_id)
         if channel.message_encoding == "json":
-            return json.loads
+            return _json_loads
         if (
             channel.message_encoding == "cdr"
             and schema is not None
@@ -655,29 +731,34 @@ def iter_log_messages(
     decoders = _Decoders(state)
     infos: dict[int, ChannelInfo] = {}
     undecodable = 0
-    for message in _scan(path, state):
-        info = infos.get(message.channel_id)
-        if info is None:
-            info = infos[message.channel_id] = _channel_info(state, message.channel_id)
-        if wanted is not None and info.topic not in wanted:
-            continue
-        payload = None
-        if decode:
-            try:
-                payload = decoders.decode(message)
-            except ValueError:
-                undecodable += 1
-        yield LogMessage(
-            topic=info.topic,
-            log_time_ns=message.log_time,
-            schema_name=info.schema_name,
-            encoding=info.message_encoding,
-            payload=payload,
-            publish_time_ns=message.publish_time,
-            sequence=message.sequence,
-            data=bytes(message.data),
-            channel=info,
-        )
+    new = tuple.__new__  # LogMessage(...) without the keyword-argument overhead
+    for batch in _scan_batches(path, state):
+        for channel_id, log_time, data, publish_time, sequence in batch:
+            info = infos.get(channel_id)
+            if info is None:
+                info = infos[channel_id] = _channel_info(state, channel_id)
+            if wanted is not None and info.topic not in wanted:
+                continue
+            payload = None
+            if decode:
+                try:
+                    payload = decoders.decode(channel_id, data)
+                except ValueError:
+                    undecodable += 1
+            yield new(
+                LogMessage,
+                (
+                    info.topic,
+                    log_time,
+                    info.schema_name,
+                    info.message_encoding,
+                    payload,
+                    publish_time,
+                    sequence,
+                    data,
+                    info,
+                ),
+            )
     problems = state.warnings()
     if undecodable:
         problems.insert(0, f"{undecodable} messages could not be decoded (payload None)")
@@ -785,6 +866,97 @@ def _truth_rows(schema: str, p) -> list[tuple]:
     return [(int(match.group(2)), *_xyz(p.pose.position), *_xyzw(p.pose.orientation))]
 
 
+# Fast paths of the row functions above for the usual payloads. Each returns exactly what
+# its slow counterpart returns, or raises (anything); read_log then runs the slow one,
+# which returns the same row or raises the error that names the problem.
+_NAN = math.nan
+
+
+def _fast_pose(schema: str, p):
+    if schema == "foxglove.PoseInFrame":
+        pose = p["pose"]
+        a, q = pose["position"], pose["orientation"]
+        x, y, z, qx, qy, qz, qw = a["x"], a["y"], a["z"], q["x"], q["y"], q["z"], q["w"]
+    else:
+        pose = p.pose.pose if schema == "nav_msgs/msg/Odometry" else p.pose
+        a, q = pose.position, pose.orientation
+        x, y, z, qx, qy, qz, qw = a.x, a.y, a.z, q.x, q.y, q.z, q.w
+    return (
+        _NAN if x is None else float(x),
+        _NAN if y is None else float(y),
+        _NAN if z is None else float(z),
+        _NAN if qx is None else float(qx),
+        _NAN if qy is None else float(qy),
+        _NAN if qz is None else float(qz),
+        _NAN if qw is None else float(qw),
+    ), None
+
+
+def _fast_cmd(schema: str, p):
+    if schema != "sbc.VelocityCommand":
+        raise NotImplementedError  # ROS 2 frames: the slow path
+    frame = p["frame_id"]
+    if frame != "world" and frame != "body":
+        raise ValueError
+    v = p["linear"]
+    x, y, z = v["x"], v["y"], v["z"]
+    return (
+        _NAN if x is None else float(x),
+        _NAN if y is None else float(y),
+        _NAN if z is None else float(z),
+    ), frame
+
+
+def _fast_gate(schema: str, p):
+    if schema != "sbc.GateEstimate":
+        raise NotImplementedError
+    frame = p["frame_id"]
+    if frame != "world" and frame != "drone":
+        raise ValueError
+    bounds = p["error_bounds"]
+    tb = bounds["translation_m"]
+    if len(tb) != 3:
+        raise ValueError
+    gate_id = int(p["gate_id"])
+    pose = p["pose"]
+    a, q = pose["position"], pose["orientation"]
+    x, y, z, qx, qy, qz, qw = a["x"], a["y"], a["z"], q["x"], q["y"], q["z"], q["w"]
+    b0, b1, b2 = tb
+    yaw = bounds["yaw_deg"]
+    return (
+        gate_id,
+        _NAN if x is None else float(x),
+        _NAN if y is None else float(y),
+        _NAN if z is None else float(z),
+        _NAN if qx is None else float(qx),
+        _NAN if qy is None else float(qy),
+        _NAN if qz is None else float(qz),
+        _NAN if qw is None else float(qw),
+        _NAN if b0 is None else float(b0),
+        _NAN if b1 is None else float(b1),
+        _NAN if b2 is None else float(b2),
+        _NAN if yaw is None else float(yaw),
+    ), frame
+
+
+def _slow_pose(schema, p):
+    return _pose_row(schema, p), None
+
+
+class _Topic:
+    """What read_log keeps per topic."""
+
+    __slots__ = ("topic", "role", "count", "last_time", "rows", "times", "frames")
+
+    def __init__(self, topic: str, role: str | None):
+        self.topic, self.role = topic, role
+        self.count = 0
+        self.last_time: int | None = None
+        self.rows: list = []
+        self.times: list[int] = []
+        self.frames: set[str] = set()
+
+
 def _fmt_ns(ns: int) -> str:
     return f"{ns / _NS:.9f} s"
 
@@ -834,31 +1006,33 @@ def read_log(
         "truth": _TRUTH_TYPES,
     }
 
-    rows: dict[str, list] = {role: [] for role in roles}
-    times: dict[str, list[int]] = {role: [] for role in roles}
-    frames: dict[str, set[str]] = {role: set() for role in roles}
-    schema_of: dict[str, str] = {}
     skipped: dict[str, int] = {}
     reasons: dict[str, str] = {}
-    last_time: dict[str, tuple[int, int]] = {}
-    counts: dict[str, int] = {}
     checked: dict[int, str] = {}  # channel id -> canonical type, once validated
+    schema_of: dict[str, str] = {}
+    per_topic: dict[str, _Topic] = {}  # in the order topics are first seen
     command_info: ChannelInfo | None = None
+    fast_of = {"pose": _fast_pose, "command": _fast_cmd, "gate": _fast_gate}
+    slow_of = {"pose": _slow_pose, "command": _cmd_row, "gate": _gate_row}
 
     def skip(topic: str, why: str) -> None:
         skipped[topic] = skipped.get(topic, 0) + 1
         reasons.setdefault(topic, why)
 
-    for message in _scan(path, state):
-        channel = state.channels[message.channel_id]
+    def route(channel_id: int) -> tuple:
+        """(topic state, role, kind, decoder, fast, slow) of a channel's messages."""
+        nonlocal command_info
+        channel = state.channels[channel_id]
         topic = channel.topic
-        counts[topic] = counts.get(topic, 0) + 1
-        role = by_topic.get(topic)
+        acc = per_topic.get(topic)
+        if acc is None:
+            acc = per_topic[topic] = _Topic(topic, by_topic.get(topic))
+        role = acc.role
         if role is None:
-            continue
-        kind = checked.get(channel.id)
+            return acc, None, None, None, None, None
+        kind = checked.get(channel_id)
         if kind is None:
-            info = _channel_info(state, channel.id)
+            info = _channel_info(state, channel_id)
             kind = _canonical_type(info.schema_name)
             ok = allowed[role].get(info.message_encoding, ())
             if kind not in ok or (
@@ -879,46 +1053,80 @@ def read_log(
                 )
             if role == "command":
                 command_info = info
-            checked[channel.id] = kind
-        # time order is checked on every message, readable or not
-        index = counts[topic] - 1
-        previous = last_time.get(topic)
-        backwards = previous is not None and (
-            message.log_time < previous[1]
-            or (message.log_time == previous[1] and role in ("pose", "command"))
-        )
-        if backwards:
-            raise LogError(
-                f"time does not increase on {topic}: message {index} at "
-                f"{_fmt_ns(message.log_time)} "
-                f"follows message {previous[0]} at {_fmt_ns(previous[1])}",
-                path,
-            )
-        last_time[topic] = (index, message.log_time)
-        try:
-            payload = decoders.decode(message)
-            if role == "pose":
-                new, frame = [_pose_row(kind, payload)], None
-            elif role == "command":
-                row, frame = _cmd_row(kind, payload)
-                new = [row]
-            elif role == "gate":
-                row, frame = _gate_row(kind, payload)
-                new = [row]
-            else:
-                new, frame = _truth_rows(kind, payload), None
-        except (ValueError, KeyError, TypeError, AttributeError) as exc:
-            skip(topic, f"malformed message ({exc})")
-            continue
-        values = np.asarray(new, dtype=float)
-        finite = values if role != "gate" else values[:, :8]  # bounds may be NaN = unknown
-        if not np.all(np.isfinite(finite)):
-            skip(topic, "non-finite values")
-            continue
-        if frame is not None:
-            frames[role].add(frame)
-        rows[role].extend(new)
-        times[role].extend([message.log_time] * len(new))
+            checked[channel_id] = kind
+        return acc, role, kind, decoders.decoder(channel_id), fast_of.get(role), slow_of.get(role)
+
+    routes: dict[int, tuple] = {}
+    generation = state.generation
+    malformed = (ValueError, KeyError, TypeError, AttributeError, OverflowError)
+    isfinite = math.isfinite
+    for batch in _scan_batches(path, state):
+        if state.generation != generation:  # channels (re)defined: look them up again
+            routes.clear()
+            generation = state.generation
+        for channel_id, log_time, data, _, _ in batch:
+            r = routes.get(channel_id)
+            if r is None:
+                r = routes[channel_id] = route(channel_id)
+            acc, role, kind, decode, fast, slow = r
+            acc.count += 1
+            if role is None:
+                continue
+            # time order is checked on every message, readable or not
+            previous = acc.last_time
+            if previous is not None and (
+                log_time < previous or (log_time == previous and role != "gate" and role != "truth")
+            ):
+                raise LogError(
+                    f"time does not increase on {acc.topic}: message {acc.count - 1} at "
+                    f"{_fmt_ns(log_time)} follows message {acc.count - 2} at {_fmt_ns(previous)}",
+                    path,
+                )
+            acc.last_time = log_time
+            try:
+                payload = decode(data)
+            except Exception as exc:  # noqa: BLE001 - a broken payload, whatever the decoder says
+                skip(acc.topic, f"malformed message (cannot decode: {exc!r})")
+                continue
+            if fast is None:  # truth: several rows per message
+                try:
+                    new = _truth_rows(kind, payload)
+                except malformed as exc:
+                    skip(acc.topic, f"malformed message ({exc})")
+                    continue
+                if not np.all(np.isfinite(np.asarray(new, dtype=float))):
+                    skip(acc.topic, "non-finite values")
+                    continue
+                acc.rows.extend(new)
+                acc.times.extend([log_time] * len(new))
+                continue
+            try:
+                try:
+                    row, frame = fast(kind, payload)
+                except Exception:  # noqa: BLE001 - the slow path says what is wrong
+                    row, frame = slow(kind, payload)
+                # bounds (the last 4 of a gate row) may be NaN = unknown
+                finite = isfinite(sum(row[:8] if role == "gate" else row)) or all(
+                    map(isfinite, row[:8] if role == "gate" else row)
+                )
+            except malformed as exc:
+                skip(acc.topic, f"malformed message ({exc})")
+                continue
+            if not finite:
+                skip(acc.topic, "non-finite values")
+                continue
+            if frame is not None:
+                acc.frames.add(frame)
+            acc.rows.append(row)
+            acc.times.append(log_time)
+
+    counts = {topic: acc.count for topic, acc in per_topic.items()}
+    rows: dict[str, list] = {role: [] for role in roles}
+    times: dict[str, list[int]] = {role: [] for role in roles}
+    frames: dict[str, set[str]] = {role: set() for role in roles}
+    for acc in per_topic.values():
+        if acc.role is not None:
+            rows[acc.role], times[acc.role], frames[acc.role] = acc.rows, acc.times, acc.frames
 
     present = sorted(counts)
     # a missing topic in a damaged file is most likely the damage: say so
@@ -1016,14 +1224,17 @@ def inspect_log(path: str | Path) -> dict:
     path = Path(path)
     state = _ScanState(path)
     per: dict[int, list[int]] = {}  # channel id -> [count, first, last]
-    for message in _scan(path, state):
-        entry = per.get(message.channel_id)
-        if entry is None:
-            per[message.channel_id] = [1, message.log_time, message.log_time]
-        else:
-            entry[0] += 1
-            entry[1] = min(entry[1], message.log_time)
-            entry[2] = max(entry[2], message.log_time)
+    for batch in _scan_batches(path, state):
+        for channel_id, log_time, *_ in batch:
+            entry = per.get(channel_id)
+            if entry is None:
+                per[channel_id] = [1, log_time, log_time]
+            else:
+                entry[0] += 1
+                if log_time < entry[1]:
+                    entry[1] = log_time
+                if log_time > entry[2]:
+                    entry[2] = log_time
     channels = []
     for cid in sorted(state.channels):
         info = _channel_info(state, cid)
@@ -1087,26 +1298,530 @@ def _quat(q) -> dict:
     return {"x": x, "y": y, "z": z, "w": w}
 
 
-def _num_or_null(v) -> float | None:
+def _json_num(v) -> str:
+    """JSON text of ``float(v)``, null if it is not finite."""
     v = float(v)
-    return v if math.isfinite(v) else None
-
-
-def _arrow_quat(direction: np.ndarray) -> np.ndarray:
-    """(x, y, z, w) rotating +x onto ``direction`` (3,); identity for a zero vector."""
-    n = np.linalg.norm(direction)
-    if n < 1e-12:
-        return np.array([0.0, 0.0, 0.0, 1.0])
-    d = direction / n
-    # half-way quaternion between +x and d: (x × d, 1 + x·d), normalised
-    q = np.array([0.0, -d[2], d[1], 1.0 + d[0]])
-    if q[3] < 1e-9:  # d is -x: any half turn about an axis normal to x
-        return np.array([0.0, 0.0, 1.0, 0.0])
-    return q / np.linalg.norm(q)
+    return float.__repr__(v) if math.isfinite(v) else "null"
 
 
 _RED = {"r": 0.9, "g": 0.1, "b": 0.1, "a": 1.0}
 _GREEN = {"r": 0.1, "g": 0.8, "b": 0.2, "a": 1.0}
+
+
+# JSON payloads of the fixed messages as %-templates: the bytes json.dumps(payload,
+# separators=(",", ":")) gives for the dicts of the per-message writers (floats are
+# rendered by float.__repr__, as json does; %r of a Python float is exactly that).
+_CMD_JSON = '{"timestamp":{"sec":%d,"nsec":%d},"frame_id":%s,"linear":{"x":%r,"y":%r,"z":%r}}'
+_DIAG_JSON = (
+    '{"timestamp":{"sec":%d,"nsec":%d},"gate_id":%d,"d_m":%s,"h":%s,"margin":%s,'
+    '"modified":%s,"feasible":%s,"status":%s}'
+)
+
+
+def _arrow_entity_json(frame_id: str, name: str, color: dict) -> str:
+    """The %-template of one SceneUpdate entity; every field is a %s: sec, nsec, speed
+    text, the 7 pose numbers, shaft and head length (all already rendered)."""
+    head = json.dumps({"frame_id": frame_id, "id": f"cmd/{name}"}, separators=(",", ":"))
+    color_json = json.dumps(color, separators=(",", ":"))
+    return (
+        '{"timestamp":{"sec":%s,"nsec":%s},' + head[1:-1].replace("%", "%%") + ","
+        '"lifetime":{"sec":0,"nsec":0},"frame_locked":false,'
+        '"metadata":[{"key":"speed_mps","value":"%s"}],'
+        '"arrows":[{"pose":{"position":{"x":%s,"y":%s,"z":%s},'
+        '"orientation":{"x":%s,"y":%s,"z":%s,"w":%s}},'
+        '"shaft_length":%s,"shaft_diameter":0.04,"head_length":%s,"head_diameter":0.1,'
+        '"color":' + color_json.replace("%", "%%") + "}],"
+        '"cubes":[],"spheres":[],"cylinders":[],"lines":[],"triangles":[],"texts":[],"models":[]}'
+    )
+
+
+def _json_number_error(values: np.ndarray) -> str:
+    """What json.dumps(allow_nan=False) says about the first non-finite of ``values``."""
+    bad = float(values[~np.isfinite(values)].flat[0])
+    try:
+        json.dumps(bad, allow_nan=False)
+    except ValueError as exc:
+        return str(exc)
+    return "non-finite value"  # pragma: no cover
+
+
+def _stamps(times_ns) -> tuple[list[int], list[int], list[int]]:
+    """(times, seconds, nanoseconds) of ``times_ns`` (k,) as lists of Python ints."""
+    t = np.asarray(times_ns).reshape(-1)
+    if t.dtype.kind == "i" and t.dtype.itemsize <= 8:
+        t = t.astype(np.int64, copy=False)
+        if len(t) and t.min() < 0:
+            raise LogError(f"negative timestamp {int(t[t < 0][0])} ns")
+        return t.tolist(), (t // _NS).tolist(), (t % _NS).tolist()
+    times = [int(v) for v in t.tolist()]
+    for v in times:
+        if v < 0:
+            raise LogError(f"negative timestamp {v} ns")
+    return times, [v // _NS for v in times], [v % _NS for v in times]
+
+
+def _rows(values, k: int, width: int, what: str) -> np.ndarray:
+    a = np.asarray(values, dtype=float)
+    if a.shape != (k, width):
+        a = a.reshape(-1, width) if a.size == k * width else None
+        if a is None:
+            raise InputError(f"{what} must have shape ({k}, {width})")
+    return a
+
+
+def _column(values, k: int, what: str, dtype=float) -> list:
+    a = np.asarray(values, dtype=dtype)
+    if a.ndim == 0:
+        return [a.item()] * k
+    a = a.reshape(-1)
+    if len(a) != k:
+        raise InputError(f"{what} has {len(a)} values for {k} messages")
+    return a.tolist()
+
+
+def _texts(values: np.ndarray, render=float.__repr__) -> list[str]:
+    """``[render(v) for v in values]`` for a float column (k,), rendering each run of
+    identical values (same bits) once: logs repeat values a lot (hover, constants, zeros)."""
+    c = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
+    k = len(c)
+    if k > 8:
+        bits = c.view(np.int64)
+        starts = (np.flatnonzero(bits[1:] != bits[:-1]) + 1).tolist()
+        if len(starts) < k // 4:
+            edges = [0, *starts, k]
+            out: list[str] = []
+            for v, a, b in zip(c[edges[:-1]].tolist(), edges[:-1], edges[1:]):
+                out += [render(v)] * (b - a)
+            return out
+    return list(map(render, c.tolist()))
+
+
+def _arrow_geometry(v: np.ndarray, arrow_time_s: float):
+    """Length (k,), shaft (k,), head (k,) and quaternion (k, 4) of arrows along ``v`` (k, 3).
+
+    Element-wise operations only, in the order of :func:`_arrow_scalar`, so that both give
+    the same bits (a BLAS dot or einsum may sum in another order).
+    """
+    with np.errstate(all="ignore"):
+        x, y, z = v[:, 0], v[:, 1], v[:, 2]
+        n = np.sqrt(x * x + y * y + z * z)
+        length = n * arrow_time_s
+        shaft = np.where(length > 0.15, np.maximum(length - 0.15, 0.0), length)
+        head = np.where(length < 0.15, length, 0.15)  # min(0.15, length)
+        # half-way quaternion between +x and d = v/|v|: (x × d, 1 + x·d), normalised
+        dx, dy, dz = x / n, y / n, z / n
+        qw = 1.0 + dx
+        qn = np.sqrt(dz * dz + dy * dy + qw * qw)
+        q = np.stack([np.zeros(len(v)), -dz / qn, dy / qn, qw / qn], axis=1)
+        q[qw < 1e-9] = (0.0, 0.0, 1.0, 0.0)  # d is -x: any half turn about an axis normal to x
+        q[n < 1e-12] = (0.0, 0.0, 0.0, 1.0)  # zero vector: identity
+    return length, shaft, head, q
+
+
+def _arrow_scalar(x: float, y: float, z: float, arrow_time_s: float) -> tuple:
+    """:func:`_arrow_geometry` of one vector: (length, shaft, head, qx, qy, qz, qw)."""
+    n = math.sqrt(x * x + y * y + z * z)
+    length = n * arrow_time_s
+    shaft = max(length - 0.15, 0.0) if length > 0.15 else length
+    head = length if length < 0.15 else 0.15
+    if n < 1e-12:
+        return length, shaft, head, 0.0, 0.0, 0.0, 1.0
+    dx, dy, dz = x / n, y / n, z / n
+    qw = 1.0 + dx
+    if qw < 1e-9:
+        return length, shaft, head, 0.0, 0.0, 1.0, 0.0
+    qn = math.sqrt(dz * dz + dy * dy + qw * qw)
+    return length, shaft, head, 0.0, -dz / qn, dy / qn, qw / qn
+
+
+def _cdr_renderer(encode, build):
+    """A fast stand-in for ``encode(build(sec, nanosec, x, y, z))``, or None.
+
+    ``encode`` is a CDR encoder of a fixed-size layout apart from constant strings (as
+    for the commands, whose frame is the same in a batch). Two probe messages find where
+    the five fields land in the encoded bytes; the constant bytes around them are kept
+    and the fields packed in place. The result is checked against ``encode`` on a third
+    message; any doubt (a field pattern found twice, big-endian CDR) returns None, and the
+    caller encodes each message instead.
+    """
+    kinds = "iIddd"
+    probe = (0x13572468, 0x0ACE1357, 1234.5678901234567, -9876.543210987654, 3.3333333333333335e-7)
+    try:
+        data = encode(build(*probe))
+        if data[:2] != b"\x00\x01":  # CDR, little-endian
+            return None
+        offsets = []
+        for kind, value in zip(kinds, probe, strict=True):
+            pattern = struct.pack("<" + kind, value)
+            at = data.find(pattern)
+            if at < 0 or data.find(pattern, at + 1) >= 0:
+                return None
+            offsets.append(at)
+        fields = sorted(zip(offsets, range(5), kinds, strict=True))
+        # constant pieces between runs of adjacent fields, one struct per run
+        pieces, groups, pos = [], [], 0
+        for at, i, kind in fields:
+            size = struct.calcsize(kind)
+            if groups and at == pos and at > 0:
+                groups[-1][0].append(i)
+                groups[-1][1].append(kind)
+            else:
+                if at < pos:
+                    return None  # overlapping
+                pieces.append(data[pos:at])
+                groups.append(([i], [kind]))
+            pos = at + size
+        tail = data[pos:]
+        structs = [(order, struct.Struct("<" + "".join(ks)).pack) for order, ks in groups]
+
+        def render(sec: int, nanosec: int, x: float, y: float, z: float) -> bytes:
+            values = (sec, nanosec, x, y, z)
+            out = []
+            for piece, (order, pack) in zip(pieces, structs):
+                out.append(piece)
+                out.append(pack(*[values[i] for i in order]))
+            out.append(tail)
+            return b"".join(out)
+
+        check = (7, 999_999_999, 0.1, -2.5, 1e300)
+        if render(*check) != encode(build(*check)):
+            return None
+        return render
+    except Exception:  # noqa: BLE001 - whatever the encoder did: encode each message
+        return None
+
+
+class _McapWriter:
+    """Writes what ``mcap.writer.Writer`` writes with its defaults, byte for byte.
+
+    Chunked, chunk CRCs, message indexes, schemas and channels repeated in the summary,
+    statistics, chunk / attachment / metadata indexes, summary offsets, summary CRC, no
+    data-section CRC. The difference is speed: messages are packed straight into the chunk
+    buffer with one ``struct`` call (mcap's writer builds each record field by field, some
+    5 µs a message), and :meth:`add_messages` writes a whole batch for one channel.
+    The rare records (header, schemas, channels, metadata, indexes, summary) are written
+    with mcap's own record classes.
+    """
+
+    def __init__(self, stream, *, chunk_size: int, compression: str, profile: str, library: str):
+        from mcap.data_stream import RecordBuilder
+        from mcap.records import Header
+
+        if compression not in ("zstd", "lz4", ""):
+            raise ValueError(f"unsupported compression {compression!r}")
+        self._stream = stream
+        self._chunk_size = chunk_size
+        self._compression = compression
+        self._zstd = None
+        if compression == "zstd":
+            import zstandard
+
+            self._zstd = zstandard.ZstdCompressor(level=3)  # what zstandard.compress() uses
+        self._records = RecordBuilder()
+        self._chunk = bytearray()  # the records of the chunk being built
+        self._chunk_messages = 0
+        self._chunk_start = self._chunk_end = 0
+        self._chunk_index: dict[int, array] = {}  # channel id -> log time, offset, ...
+        self._schemas: dict[int, Any] = {}
+        self._channels: dict[int, Any] = {}
+        self._channel_message_counts: dict[int, int] = {}
+        self._message_count = 0
+        self._start_time = self._end_time = 0
+        self._chunk_indexes: list = []
+        self._metadata_indexes: list = []
+        self._metadata_count = 0
+        stream.write(_MAGIC)
+        self._write(Header(profile, library))
+
+    def _write(self, record) -> int:
+        """Write one record outside chunks; return its length (header included)."""
+        record.write(self._records)
+        data = self._records.end()
+        self._stream.write(data)
+        return len(data)
+
+    def _to_chunk(self, record) -> None:
+        record.write(self._records)
+        self._chunk += self._records.end()
+        if len(self._chunk) > self._chunk_size:
+            self._finish_chunk()
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        from mcap.records import Schema
+
+        schema_id = len(self._schemas) + 1
+        self._schemas[schema_id] = schema = Schema(
+            id=schema_id, data=data, encoding=encoding, name=name
+        )
+        self._to_chunk(schema)
+        return schema_id
+
+    def register_channel(
+        self, topic: str, message_encoding: str, schema_id: int, metadata=None
+    ) -> int:
+        from mcap.records import Channel
+
+        channel_id = len(self._channels) + 1
+        self._channels[channel_id] = channel = Channel(
+            id=channel_id,
+            topic=topic,
+            message_encoding=message_encoding,
+            schema_id=schema_id,
+            metadata=dict(metadata or {}),
+        )
+        self._to_chunk(channel)
+        return channel_id
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        from mcap.records import Metadata, MetadataIndex
+
+        offset = self._stream.tell()
+        self._metadata_count += 1
+        length = self._write(Metadata(name=name, metadata=dict(data)))
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
+
+    def add_message(
+        self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0
+    ) -> None:
+        chunk = self._chunk
+        if self._message_count == 0:
+            self._start_time = log_time
+        elif log_time < self._start_time:
+            self._start_time = log_time
+        if log_time > self._end_time:
+            self._end_time = log_time
+        if self._chunk_messages == 0:
+            self._chunk_start = log_time
+        elif log_time < self._chunk_start:
+            self._chunk_start = log_time
+        if log_time > self._chunk_end:
+            self._chunk_end = log_time
+        counts = self._channel_message_counts
+        counts[channel_id] = counts.get(channel_id, 0) + 1
+        self._message_count += 1
+        index = self._chunk_index.get(channel_id)
+        if index is None:
+            index = self._chunk_index[channel_id] = array("Q")
+        index.append(log_time)
+        index.append(len(chunk))
+        self._chunk_messages += 1
+        chunk += _MESSAGE_RECORD.pack(
+            _OP_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time
+        )
+        chunk += data
+        if len(chunk) > self._chunk_size:
+            self._finish_chunk()
+
+    def add_messages(
+        self, channel_id: int, log_times: list[int], data: list[bytes], first_sequence: int
+    ) -> None:
+        """Messages ``data[i]`` at ``log_times[i]`` (also the publish time), in that order,
+        numbered from ``first_sequence``; the same as :meth:`add_message` on each."""
+        n = len(data)
+        self.add_records(
+            channel_id, log_times, log_times, range(first_sequence, first_sequence + n), data
+        )
+
+    def add_records(self, channel_ids, log_times, publish_times, sequences, data) -> None:
+        """Messages ``i`` = (``channel_ids[i]``, ``log_times[i]``, ``publish_times[i]``,
+        ``sequences[i]``, ``data[i]``), in that order: the same bytes as :meth:`add_message`
+        on each. ``channel_ids`` may be one int for all. Chunk by chunk, with no Python
+        work per message beyond packing its header."""
+        n = len(data)
+        if not (len(log_times) == len(publish_times) == len(sequences) == n) or (
+            not isinstance(channel_ids, int) and len(channel_ids) != n
+        ):
+            raise ValueError("the message fields differ in length")
+        if not n:
+            return
+        log_times, publish_times, sequences = list(log_times), list(publish_times), list(sequences)
+        single = isinstance(channel_ids, int)
+        if not single:
+            channel_ids = list(channel_ids)
+        sizes = [31 + len(d) for d in data]  # record header (9) + message fields (22) + data
+        ends = list(accumulate(sizes, initial=0))  # ends[i]: bytes of the first i records
+        pack = _MESSAGE_RECORD.pack
+        s = 0
+        while s < n:
+            base = len(self._chunk)
+            # mcap closes a chunk right after the message that takes it past chunk_size
+            limit = self._chunk_size - base + ends[s]
+            e = min(bisect.bisect_right(ends, limit, s + 1), n)
+            times = log_times[s:e]
+            cids = repeat(channel_ids, e - s) if single else channel_ids[s:e]
+            heads = map(
+                pack,
+                repeat(_OP_MESSAGE, e - s),
+                [size - 9 for size in sizes[s:e]],
+                cids,
+                sequences[s:e],
+                times,
+                publish_times[s:e],
+            )
+            self._chunk += b"".join(chain.from_iterable(zip(heads, data[s:e])))
+            offsets = [end + base - ends[s] for end in ends[s:e]]
+            lo, hi = min(times), max(times)
+            if self._chunk_messages == 0 or lo < self._chunk_start:
+                self._chunk_start = lo
+            if hi > self._chunk_end:
+                self._chunk_end = hi
+            if self._message_count == 0 or lo < self._start_time:
+                self._start_time = lo
+            if hi > self._end_time:
+                self._end_time = hi
+            self._chunk_messages += e - s
+            self._message_count += e - s
+            counts = self._channel_message_counts
+            if single:
+                index = self._chunk_index.get(channel_ids)
+                if index is None:
+                    index = self._chunk_index[channel_ids] = array("Q")
+                index.extend(chain.from_iterable(zip(times, offsets)))
+                counts[channel_ids] = counts.get(channel_ids, 0) + (e - s)
+            else:
+                self._index_by_channel(channel_ids[s:e], times, offsets)
+            if ends[e] > limit:
+                self._finish_chunk()
+            s = e
+
+    def _index_by_channel(self, cids: list[int], times: list[int], offsets: list[int]) -> None:
+        """Message-index entries and counts of messages on several channels, in order."""
+        c = np.asarray(cids, dtype=np.int64)
+        pairs = np.empty((len(c), 2), dtype=np.uint64)  # native, as array("Q")
+        pairs[:, 0] = times
+        pairs[:, 1] = offsets
+        channels, first = np.unique(c, return_index=True)
+        counts = self._channel_message_counts
+        for channel_id in channels[np.argsort(first)].tolist():  # in order of first message
+            mine = c == channel_id
+            index = self._chunk_index.get(channel_id)
+            if index is None:
+                index = self._chunk_index[channel_id] = array("Q")
+            index.frombytes(pairs[mine].tobytes())
+            counts[channel_id] = counts.get(channel_id, 0) + int(np.count_nonzero(mine))
+
+    def _finish_chunk(self) -> None:
+        from mcap.records import ChunkIndex
+
+        if self._chunk_messages == 0:
+            return
+        data = bytes(self._chunk)
+        if self._compression == "zstd":
+            packed = self._zstd.compress(data)
+        elif self._compression == "lz4":
+            import lz4.frame
+
+            packed = lz4.frame.compress(data)
+        else:
+            packed = data
+        name = self._compression.encode()
+        stream = self._stream
+        chunk_start = stream.tell()
+        length = 8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(packed)
+        stream.write(
+            _CHUNK_HEAD.pack(
+                _OP_CHUNK,
+                length,
+                self._chunk_start,
+                self._chunk_end,
+                len(data),
+                zlib.crc32(data),
+                len(name),
+            )
+            + name
+            + struct.pack("<Q", len(packed))
+        )
+        stream.write(packed)
+        index_start = stream.tell()
+        offsets, pieces, size = {}, [], 0
+        for channel_id, entries in self._chunk_index.items():
+            if sys.byteorder != "little":
+                entries.byteswap()
+            body = entries.tobytes()
+            offsets[channel_id] = index_start + size
+            pieces.append(_INDEX_HEAD.pack(0x07, 6 + len(body), channel_id, len(body)))
+            pieces.append(body)
+            size += 15 + len(body)
+        stream.write(b"".join(pieces))
+        self._chunk_indexes.append(
+            ChunkIndex(
+                message_start_time=self._chunk_start,
+                message_end_time=self._chunk_end,
+                chunk_start_offset=chunk_start,
+                chunk_length=9 + length,
+                message_index_offsets=offsets,
+                message_index_length=size,
+                compression=self._compression,
+                compressed_size=len(packed),
+                uncompressed_size=len(data),
+            )
+        )
+        self._chunk = bytearray()
+        self._chunk_messages = 0
+        self._chunk_start = self._chunk_end = 0
+        self._chunk_index = {}
+
+    def finish(self) -> None:
+        """The last chunk, the data end, the summary and the footer (the stream stays open)."""
+        from mcap.data_stream import RecordBuilder
+        from mcap.opcode import Opcode
+        from mcap.records import DataEnd, Footer, Statistics, SummaryOffset
+
+        self._finish_chunk()
+        self._write(DataEnd(0))
+        summary_start = self._stream.tell()
+        summary = RecordBuilder()
+        offsets = []
+
+        def group(opcode, records) -> None:
+            start = summary.count
+            for record in records:
+                record.write(summary)
+            offsets.append(
+                SummaryOffset(
+                    group_opcode=opcode,
+                    group_start=summary_start + start,
+                    group_length=summary.count - start,
+                )
+            )
+
+        statistics = Statistics(
+            attachment_count=0,
+            channel_count=len(self._channels),
+            channel_message_counts=self._channel_message_counts,
+            chunk_count=len(self._chunk_indexes),
+            message_count=self._message_count,
+            metadata_count=self._metadata_count,
+            message_start_time=self._start_time,
+            message_end_time=self._end_time,
+            schema_count=len(self._schemas),
+        )
+        group(Opcode.SCHEMA, self._schemas.values())
+        group(Opcode.CHANNEL, self._channels.values())
+        group(Opcode.STATISTICS, [statistics])
+        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        group(Opcode.ATTACHMENT_INDEX, [])
+        group(Opcode.METADATA_INDEX, self._metadata_indexes)
+        summary_offset_start = summary_start + summary.count
+        for offset in offsets:
+            offset.write(summary)
+        data = summary.end()
+        summary_crc = zlib.crc32(
+            struct.pack(
+                "<BQQQ", _OP_FOOTER, 8 + 8 + 4, 0 if not data else summary_start,
+                summary_offset_start,
+            ),  # fmt: skip
+            zlib.crc32(data),
+        )
+        self._stream.write(data)
+        self._write(
+            Footer(
+                summary_start=0 if not data else summary_start,
+                summary_offset_start=summary_offset_start,
+                summary_crc=summary_crc,
+            )
+        )
+        self._stream.write(_MAGIC)
 
 
 class LogWriter:
@@ -1159,46 +1874,39 @@ class LogWriter:
         self._chunk_size = int(chunk_size)
         self._atomic = None
         self._file = None
-        self._mcap = None  # mcap.writer.Writer: JSON channels and raw copies
-        self._ros = None  # mcap_ros2.writer.Writer, in ros2 mode
+        self._mcap: _McapWriter | None = None
+        self._ros = None  # True in ros2 mode, once open
         self._json_schema_ids: dict[str, int] = {}
         self._channels: dict[tuple, int] = {}
         self._ros_schemas: dict[tuple[str, str], Any] = {}
+        self._ros_channels: dict[str, int] = {}
+        self._copied: dict[int, tuple[ChannelInfo, int]] = {}
+        self._templates: dict[tuple, str] = {}
         self._raw_schemas: dict[tuple, int] = {}
         self._sequence: dict[int | str, int] = {}
         self.message_count = 0
 
     # -- lifecycle
     def __enter__(self) -> LogWriter:
-        from mcap.writer import CompressionType
-
-        compression = {
-            "zstd": CompressionType.ZSTD,
-            "lz4": CompressionType.LZ4,
-            "none": CompressionType.NONE,
-        }[self._compression]
         self._atomic = atomic_path(self.path, self._force)
         tmp = self._atomic.__enter__()
         try:
-            self._file = open(tmp, "wb")
             if self.encoding == "ros2":
-                from mcap_ros2.writer import Writer as Ros2Writer
+                # what mcap_ros2.writer.Writer writes: the ros2 profile, its library string
+                from mcap_ros2.writer import _library_identifier
 
-                self._ros = Ros2Writer(
-                    self._file, chunk_size=self._chunk_size, compression=compression
-                )
-                # the ROS 2 writer has no public way to add non-CDR channels or raw
-                # messages; its underlying mcap Writer is the same file and stream
-                self._mcap = getattr(self._ros, "_writer", None)
-                if self._mcap is None:
-                    raise LogError("this mcap-ros2-support version has no underlying mcap writer")
+                profile, library = "ros2", _library_identifier()
+                self._ros = True
             else:
-                from mcap.writer import Writer
-
-                self._mcap = Writer(
-                    self._file, chunk_size=self._chunk_size, compression=compression
-                )
-                self._mcap.start(profile="", library="sbc")
+                profile, library = "", "sbc"
+            self._file = open(tmp, "wb")
+            self._mcap = _McapWriter(
+                self._file,
+                chunk_size=self._chunk_size,
+                compression="" if self._compression == "none" else self._compression,
+                profile=profile,
+                library=library,
+            )
             self._mcap.add_metadata(
                 "sbc.log", {"format": "sbc-flight-log", "version": "1", "encoding": self.encoding}
             )
@@ -1212,7 +1920,7 @@ class LogWriter:
             self._abort(exc)
             return
         try:
-            (self._ros or self._mcap).finish()
+            self._mcap.finish()
             self._file.close()
         except BaseException as err:
             self._abort(err)
@@ -1243,18 +1951,7 @@ class LogWriter:
 
     def write_json(self, topic: str, schema_name: str, payload: dict, time_ns: int) -> None:
         """Write one JSON message with one of :data:`JSON_SCHEMAS` on ``topic``."""
-        self._require_open()
-        key = ("json", topic, schema_name)
-        channel_id = self._channels.get(key)
-        if channel_id is None:
-            schema_id = self._json_schema_ids.get(schema_name)
-            if schema_id is None:
-                schema_id = self._mcap.register_schema(
-                    schema_name, "jsonschema", _schema_bytes(schema_name)
-                )
-                self._json_schema_ids[schema_name] = schema_id
-            channel_id = self._mcap.register_channel(topic, "json", schema_id)
-            self._channels[key] = channel_id
+        channel_id = self._json_channel(topic, schema_name)
         try:
             data = json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
         except ValueError as exc:
@@ -1277,28 +1974,155 @@ class LogWriter:
                 f"cannot write ROS 2 type {type_name} into a JSON log (use encoding='ros2')",
                 self.path,
             )
-        msgdef = msgdef if msgdef is not None else ROS2_MSGDEFS[type_name]
-        schema = self._ros_schemas.get((type_name, msgdef))
-        if schema is None:
-            schema = self._ros_schemas[(type_name, msgdef)] = self._ros.register_msgdef(
-                type_name, msgdef
-            )
+        schema = self._ros_schema(type_name, msgdef)
         for v in _leaf_numbers(message):
             if not math.isfinite(v):
                 raise LogError(f"cannot write a non-finite value on {topic}", self.path)
-        self._ros.write_message(
-            topic,
-            schema,
-            message,
-            log_time=int(time_ns),
-            publish_time=int(time_ns),
-            sequence=self._count(topic),
-        )
+        encoder, channel_id = self._ros_channel(topic, schema)
+        time_ns = int(time_ns)
+        sequence = self._count(topic)
+        self._mcap.add_message(
+            channel_id, log_time=time_ns, data=encoder(message), publish_time=time_ns,
+            sequence=sequence,
+        )  # fmt: skip
+
+    def _ros_schema(self, type_name: str, msgdef: str | None) -> tuple:
+        """(schema id, CDR encoder) of ``type_name`` with ``msgdef``, registered once.
+
+        As mcap_ros2's Writer: one schema per (type, definition), one encoder per schema,
+        and (:meth:`_ros_channel`) one channel per topic, with the schema of its first message.
+        """
+        msgdef = msgdef if msgdef is not None else ROS2_MSGDEFS[type_name]
+        schema = self._ros_schemas.get((type_name, msgdef))
+        if schema is None:
+            from mcap_ros2._dynamic import serialize_dynamic
+
+            schema_id = self._mcap.register_schema(type_name, "ros2msg", msgdef.encode())
+            types = serialize_dynamic(type_name, msgdef)
+            if type_name not in types:
+                raise LogError(f"schema parsing failed for {type_name!r}", self.path)
+            schema = self._ros_schemas[(type_name, msgdef)] = (schema_id, types[type_name])
+        return schema
+
+    def _ros_channel(self, topic: str, schema: tuple) -> tuple:
+        """(CDR encoder, channel id) for messages of ``schema`` (from _ros_schema) on ``topic``."""
+        schema_id, encoder = schema
+        channel_id = self._ros_channels.get(topic)
+        if channel_id is None:
+            channel_id = self._ros_channels[topic] = self._mcap.register_channel(
+                topic, "cdr", schema_id
+            )
+        return encoder, channel_id
 
     def copy_message(self, message: LogMessage) -> None:
         """Copy a message from :func:`iter_log_messages` unchanged (same channel, schema, bytes)."""
         self._require_open()
-        ch = message.channel
+        channel_id = self._copy_channel(message.channel)
+        self._count(channel_id)
+        self._mcap.add_message(
+            channel_id,
+            log_time=message.log_time_ns,
+            data=message.data,
+            publish_time=message.publish_time_ns,
+            sequence=message.sequence,
+        )
+
+    def copy_messages(self, messages: Iterable[LogMessage]) -> int:
+        """:meth:`copy_message` for each of ``messages``; return how many were copied."""
+        self._require_open()
+        copied = self._copied
+        n = 0
+        batch: tuple[list, ...] = ([], [], [], [], [])
+        cids, times, pubs, seqs, data = batch
+        for message in messages:
+            ch = message.channel
+            known = copied.get(id(ch))
+            if known is not None and known[0] is ch:
+                cids.append(known[1])
+            else:  # a new channel: its records go after the messages before it
+                n += self._copy_batch(*batch)
+                for column in batch:
+                    column.clear()
+                cids.append(self._copy_channel(ch))
+            times.append(message.log_time_ns)
+            pubs.append(message.publish_time_ns)
+            seqs.append(message.sequence)
+            data.append(message.data)
+            if len(cids) == 4096:
+                n += self._copy_batch(*batch)
+                for column in batch:
+                    column.clear()
+        return n + self._copy_batch(*batch)
+
+    def copy_log(
+        self,
+        path: str | Path,
+        *,
+        topics: Iterable[str] | None = None,
+        strict: bool = False,
+        report: list[str] | None = None,
+    ) -> int:
+        """Copy every message of the log ``path`` (only ``topics``, if given) unchanged.
+
+        The same as ``copy_messages(iter_log_messages(path, topics=topics, decode=False,
+        strict=strict, report=report))`` (same output bytes, same warnings), without
+        making a :class:`LogMessage` per message. Return how many were copied.
+        """
+        self._require_open()
+        path = Path(path)
+        wanted = None if topics is None else set(topics)
+        state = _ScanState(path)
+        out_of: dict[int, int | None] = {}  # input channel id -> output one (None: not copied)
+        n = 0
+        for batch in _scan_batches(path, state):
+            cids = [out_of.get(m[0], -1) for m in batch]
+            if -1 in cids or None in cids:
+                # new channels are registered at their first message; others are left out
+                start, keep = 0, []
+                for i, (message, cid) in enumerate(zip(batch, cids)):
+                    if cid == -1:
+                        n += self._copy_rows(batch[start:i], cids[start:i], keep)
+                        start, keep = i, []
+                        info = _channel_info(state, message[0])
+                        cid = out_of[message[0]] = (
+                            None
+                            if wanted is not None and info.topic not in wanted
+                            else self._copy_channel(info)
+                        )
+                        cids[i] = cid
+                    if cid is None:
+                        keep.append(i - start)
+                n += self._copy_rows(batch[start:], cids[start:], keep)
+            else:
+                n += self._copy_rows(batch, cids, None)
+        _report(state.warnings(), strict, path, report)
+        return n
+
+    def _copy_rows(self, rows: list, cids: list, skip: list[int] | None) -> int:
+        """Copy scanned messages ``rows`` to channels ``cids`` (``skip``: indexes left out)."""
+        if skip:
+            gone = set(skip)
+            rows = [r for i, r in enumerate(rows) if i not in gone]
+            cids = [c for i, c in enumerate(cids) if i not in gone]
+        if not rows:
+            return 0
+        _, times, data, pubs, seqs = zip(*rows)
+        return self._copy_batch(cids, times, pubs, seqs, data)
+
+    def _copy_batch(self, cids, times, pubs, seqs, data) -> int:
+        self._mcap.add_records(cids, times, pubs, seqs, data)
+        for channel_id, count in Counter(cids).items():
+            self._sequence[channel_id] = self._sequence.get(channel_id, 0) + count
+        self.message_count += len(cids)
+        return len(cids)
+
+    def _copy_channel(self, ch: ChannelInfo) -> int:
+        """The output channel for copies of messages on input channel ``ch``."""
+        # iter_log_messages gives all messages of a channel the same ChannelInfo object:
+        # remember it (kept alive, so that its id is not reused) to skip building the key
+        known = self._copied.get(id(ch))
+        if known is not None and known[0] is ch:
+            return known[1]
         key = (
             "raw",
             ch.topic,
@@ -1325,14 +2149,8 @@ class LogWriter:
                 ch.topic, ch.message_encoding, schema_id, dict(ch.metadata)
             )
             self._channels[key] = channel_id
-        self._count(channel_id)
-        self._mcap.add_message(
-            channel_id,
-            log_time=message.log_time_ns,
-            data=message.data,
-            publish_time=message.publish_time_ns,
-            sequence=message.sequence,
-        )
+        self._copied[id(ch)] = (ch, channel_id)
+        return channel_id
 
     # -- drone, policy, perception
     def write_pose(
@@ -1381,6 +2199,108 @@ class LogWriter:
         same encoding and type (and, for ROS 2, the same message definition text).
         """
         topic = topic or self.topics.command
+        kind, type_name, msgdef = self._command_kind(frame, like)
+        if kind == "sbc.VelocityCommand":
+            stamp = _stamp(time_ns)
+            v = _vec(velocity_mps)
+            channel_id = self._json_channel(topic, kind)
+            x, y, z = v["x"], v["y"], v["z"]
+            if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+                why = _json_number_error(np.array([x, y, z]))
+                raise LogError(f"cannot write a non-finite value on {topic}: {why}", self.path)
+            data = _CMD_JSON % (stamp["sec"], stamp["nsec"], json.dumps(frame), x, y, z)
+            time_ns = int(time_ns)
+            self._mcap.add_message(
+                channel_id, time_ns, data.encode(), time_ns, self._count(channel_id)
+            )
+        elif kind == "geometry_msgs/msg/TwistStamped":
+            self.write_ros2(
+                topic,
+                type_name,
+                {
+                    "header": {"stamp": _ros_stamp(time_ns), "frame_id": frame},
+                    "twist": {"linear": _vec(velocity_mps), "angular": _vec((0, 0, 0))},
+                },
+                time_ns,
+                msgdef,
+            )
+        else:  # nav_msgs/msg/Odometry
+            pose = {"position": _vec((0, 0, 0)), "orientation": _quat((0, 0, 0, 1))}
+            self.write_ros2(
+                topic,
+                type_name,
+                _odometry(time_ns, "world", frame, pose, velocity_mps),
+                time_ns,
+                msgdef,
+            )
+
+    def write_commands(
+        self,
+        times_ns,
+        velocities_mps,
+        frame: str,
+        *,
+        topic: str | None = None,
+        like: ChannelInfo | None = None,
+    ) -> None:
+        """Write k velocity commands at once: times (k,) ns, velocities (k, 3) m/s in ``frame``.
+
+        The same messages as :meth:`write_command` on each row, in that order; ``like`` as
+        there. The JSON payloads are rendered from a template, the ROS 2 ones with the
+        type's CDR encoder (built once).
+        """
+        self._require_open()
+        topic = topic or self.topics.command
+        kind, type_name, msgdef = self._command_kind(frame, like)
+        times, secs, nsecs = _stamps(times_ns)
+        k = len(times)
+        v = _rows(velocities_mps, k, 3, "velocities_mps")
+        if kind == "sbc.VelocityCommand":
+            channel_id = self._json_channel(topic, kind)
+            if not np.isfinite(v).all():
+                why = _json_number_error(v)
+                raise LogError(f"cannot write a non-finite value on {topic}: {why}", self.path)
+            template, fr = _CMD_JSON, json.dumps(frame)
+            data = [
+                (template % (s, ns, fr, x, y, z)).encode()
+                for s, ns, (x, y, z) in zip(secs, nsecs, v.tolist())
+            ]
+            self._add_batch(channel_id, channel_id, times, data)
+            return
+        if self._ros is None:
+            raise LogError(
+                f"cannot write ROS 2 type {type_name} into a JSON log (use encoding='ros2')",
+                self.path,
+            )
+        schema = self._ros_schema(type_name, msgdef)
+        if not np.isfinite(v).all():
+            raise LogError(f"cannot write a non-finite value on {topic}", self.path)
+        encoder, channel_id = self._ros_channel(topic, schema)
+        if kind == "geometry_msgs/msg/TwistStamped":
+
+            def build(s, ns, x, y, z):
+                return {
+                    "header": {"stamp": {"sec": s, "nanosec": ns}, "frame_id": frame},
+                    "twist": {
+                        "linear": {"x": x, "y": y, "z": z},
+                        "angular": {"x": 0.0, "y": 0.0, "z": 0.0},
+                    },
+                }
+
+        else:
+            pose = {"position": _vec((0, 0, 0)), "orientation": _quat((0, 0, 0, 1))}
+
+            def build(s, ns, x, y, z):
+                return _odometry(s * _NS + ns, "world", frame, pose, (x, y, z))
+
+        render = _cdr_renderer(encoder, build) if k > 8 else None
+        if render is None:
+            render = lambda *fields: encoder(build(*fields))  # noqa: E731
+        data = [render(s, ns, x, y, z) for s, ns, (x, y, z) in zip(secs, nsecs, v.tolist())]
+        self._add_batch(channel_id, topic, times, data)
+
+    def _command_kind(self, frame: str, like: ChannelInfo | None) -> tuple[str, str, str | None]:
+        """(canonical type, type name to write, ROS 2 message definition or None)."""
         if frame not in ("world", "body"):
             raise InputError(f"command frame must be 'world' or 'body', not {frame!r}")
         kind = (
@@ -1397,35 +2317,13 @@ class LogWriter:
             if like is not None and like.schema_encoding == "ros2msg"
             else None
         )
-        if kind == "sbc.VelocityCommand":
-            self.write_json(
-                topic,
-                kind,
-                {"timestamp": _stamp(time_ns), "frame_id": frame, "linear": _vec(velocity_mps)},
-                time_ns,
-            )
-        elif kind == "geometry_msgs/msg/TwistStamped":
-            self.write_ros2(
-                topic,
-                like.schema_name if like else kind,
-                {
-                    "header": {"stamp": _ros_stamp(time_ns), "frame_id": frame},
-                    "twist": {"linear": _vec(velocity_mps), "angular": _vec((0, 0, 0))},
-                },
-                time_ns,
-                msgdef,
-            )
-        elif kind == "nav_msgs/msg/Odometry":
-            pose = {"position": _vec((0, 0, 0)), "orientation": _quat((0, 0, 0, 1))}
-            self.write_ros2(
-                topic,
-                like.schema_name if like else kind,
-                _odometry(time_ns, "world", frame, pose, velocity_mps),
-                time_ns,
-                msgdef,
-            )
-        else:
+        if kind not in (
+            "sbc.VelocityCommand",
+            "geometry_msgs/msg/TwistStamped",
+            "nav_msgs/msg/Odometry",
+        ):
             raise LogError(f"cannot write a command like schema {kind!r}", self.path)
+        return kind, (like.schema_name if like else kind), msgdef
 
     def write_safe_command(
         self,
@@ -1439,6 +2337,20 @@ class LogWriter:
         """Write the filter's safe command, same type as the input command ``like``."""
         self.write_command(
             time_ns, velocity_mps, frame, topic=topic or self.outputs.safe_command, like=like
+        )
+
+    def write_safe_commands(
+        self,
+        times_ns,
+        velocities_mps,
+        frame: str,
+        *,
+        like: ChannelInfo | None = None,
+        topic: str | None = None,
+    ) -> None:
+        """:meth:`write_safe_command` for k commands: times (k,) ns, velocities (k, 3) m/s."""
+        self.write_commands(
+            times_ns, velocities_mps, frame, topic=topic or self.outputs.safe_command, like=like
         )
 
     def write_gate_estimate(
@@ -1553,21 +2465,73 @@ class LogWriter:
         topic: str | None = None,
     ) -> None:
         """Write one ``sbc.FilterDiagnostics`` message (non-finite numbers become null)."""
-        self.write_json(
-            topic or self.outputs.diagnostics,
-            "sbc.FilterDiagnostics",
-            {
-                "timestamp": _stamp(time_ns),
-                "gate_id": int(gate_id),
-                "d_m": _num_or_null(d_m),
-                "h": _num_or_null(h),
-                "margin": _num_or_null(margin),
-                "modified": bool(modified),
-                "feasible": bool(feasible),
-                "status": str(status),
-            },
-            time_ns,
+        self._require_open()
+        stamp = _stamp(time_ns)
+        data = _DIAG_JSON % (
+            stamp["sec"],
+            stamp["nsec"],
+            int(gate_id),
+            _json_num(d_m),
+            _json_num(h),
+            _json_num(margin),
+            "true" if modified else "false",
+            "true" if feasible else "false",
+            json.dumps(str(status)),
         )
+        channel_id = self._json_channel(topic or self.outputs.diagnostics, "sbc.FilterDiagnostics")
+        time_ns = int(time_ns)
+        self._mcap.add_message(channel_id, time_ns, data.encode(), time_ns, self._count(channel_id))
+
+    def write_diagnostics_batch(
+        self,
+        times_ns,
+        *,
+        d_m,
+        h,
+        margin,
+        modified,
+        feasible,
+        status,
+        gate_id=-1,
+        topic: str | None = None,
+    ) -> None:
+        """:meth:`write_diagnostics` for k steps: times (k,) ns; ``d_m``, ``h``, ``margin``
+        (k,) floats, ``modified``, ``feasible`` (k,) bools, ``status`` (k,) strings and
+        ``gate_id`` (k,) ints, or one value for all (for ``status``, one ``str``)."""
+        self._require_open()
+        times, secs, nsecs = _stamps(times_ns)
+        k = len(times)
+        nums = []
+        for name, values in (("d_m", d_m), ("h", h), ("margin", margin)):
+            column = np.asarray(values, dtype=float)
+            column = np.full(k, float(column)) if column.ndim == 0 else column.reshape(-1)
+            if len(column) != k:
+                raise InputError(f"{name} has {len(column)} values for {k} messages")
+            texts = _texts(column)
+            for i in np.flatnonzero(~np.isfinite(column)).tolist():
+                texts[i] = "null"
+            nums.append(texts)
+        flags = [
+            ["true" if x else "false" for x in _column(values, k, name, dtype=object)]
+            for name, values in (("modified", modified), ("feasible", feasible))
+        ]
+        if isinstance(status, str):
+            names = [json.dumps(status)] * k
+        else:
+            listed = status.tolist() if isinstance(status, np.ndarray) else status
+            texts = [str(s) for s in listed]
+            if len(texts) != k:
+                raise InputError(f"status has {len(texts)} values for {k} messages")
+            rendered = {s: json.dumps(s) for s in set(texts)}
+            names = [rendered[s] for s in texts]
+        gates = [int(g) for g in _column(gate_id, k, "gate_id", dtype=object)]
+        template = _DIAG_JSON
+        data = [
+            (template % row).encode()
+            for row in zip(secs, nsecs, gates, *nums, *flags, names)
+        ]
+        channel_id = self._json_channel(topic or self.outputs.diagnostics, "sbc.FilterDiagnostics")
+        self._add_batch(channel_id, channel_id, times, data)
 
     def write_scene_arrows(
         self,
@@ -1587,47 +2551,113 @@ class LogWriter:
         time). Entities keep their ids (``cmd/nominal``, ``cmd/safe``), so each update
         replaces the previous arrows.
         """
-        origin = np.asarray(origin_m, dtype=float).reshape(3)
-        entities = []
-        for name, velocity, color in (("nominal", nominal_mps, _RED), ("safe", safe_mps, _GREEN)):
-            v = np.asarray(velocity, dtype=float).reshape(3)
-            length = float(np.linalg.norm(v)) * arrow_time_s
-            entities.append(
-                {
-                    "timestamp": _stamp(time_ns),
-                    "frame_id": frame_id,
-                    "id": f"cmd/{name}",
-                    "lifetime": {"sec": 0, "nsec": 0},
-                    "frame_locked": False,
-                    "metadata": [{"key": "speed_mps", "value": f"{length / arrow_time_s:.3f}"}],
-                    "arrows": [
-                        {
-                            "pose": {
-                                "position": _vec(origin),
-                                "orientation": _quat(_arrow_quat(v)),
-                            },
-                            "shaft_length": max(length - 0.15, 0.0) if length > 0.15 else length,
-                            "shaft_diameter": 0.04,
-                            "head_length": min(0.15, length),
-                            "head_diameter": 0.1,
-                            "color": color,
-                        }
-                    ],
-                    "cubes": [],
-                    "spheres": [],
-                    "cylinders": [],
-                    "lines": [],
-                    "triangles": [],
-                    "texts": [],
-                    "models": [],
-                }
+        self._require_open()
+        topic = topic or self.outputs.arrows
+        origin = [float(c) for c in np.asarray(origin_m, dtype=float).reshape(3)]
+        arrow_time_s = float(arrow_time_s)
+        stamp = _stamp(time_ns)
+        s, ns = str(stamp["sec"]), str(stamp["nsec"])
+        values = []
+        for velocity in (nominal_mps, safe_mps):
+            x, y, z = (float(c) for c in np.asarray(velocity, dtype=float).reshape(3))
+            length, shaft, head, *quat = _arrow_scalar(x, y, z, arrow_time_s)
+            values.append((f"{length / arrow_time_s:.3f}", quat, shaft, head))
+        channel_id = self._json_channel(topic, "foxglove.SceneUpdate")
+        numbers = [*origin, *values[0][1], values[0][2], values[0][3], *values[1][1], values[1][2], values[1][3]]  # fmt: skip
+        if not all(map(math.isfinite, numbers)):
+            why = _json_number_error(np.array(numbers))
+            raise LogError(f"cannot write a non-finite value on {topic}: {why}", self.path)
+        r = float.__repr__
+        o = [r(c) for c in origin]
+        row = [s, ns, values[0][0], *o]
+        row += [*map(r, values[0][1]), r(values[0][2]), r(values[0][3]), s, ns, values[1][0], *o]
+        row += [*map(r, values[1][1]), r(values[1][2]), r(values[1][3])]
+        data = (self._arrows_template(frame_id) % tuple(row)).encode()
+        time_ns = int(time_ns)
+        self._mcap.add_message(channel_id, time_ns, data, time_ns, self._count(channel_id))
+
+    def _arrows_template(self, frame_id: str) -> str:
+        """The %-template of a whole arrows SceneUpdate (see _arrow_entity_json)."""
+        template = self._templates.get(("arrows", frame_id))
+        if template is None:
+            template = self._templates[("arrows", frame_id)] = (
+                '{"deletions":[],"entities":['
+                + _arrow_entity_json(frame_id, "nominal", _RED)
+                + ","
+                + _arrow_entity_json(frame_id, "safe", _GREEN)
+                + "]}"
             )
-        self.write_json(
-            topic or self.outputs.arrows,
-            "foxglove.SceneUpdate",
-            {"deletions": [], "entities": entities},
-            time_ns,
-        )
+        return template
+
+    def write_scene_arrows_batch(
+        self,
+        times_ns,
+        origins_m,
+        nominal_mps,
+        safe_mps,
+        *,
+        frame_id: str = "world",
+        arrow_time_s: float = 0.25,
+        topic: str | None = None,
+    ) -> None:
+        """:meth:`write_scene_arrows` for k steps: times (k,) ns, origins, nominal and safe
+        velocities (k, 3)."""
+        self._require_open()
+        topic = topic or self.outputs.arrows
+        times, secs, nsecs = _stamps(times_ns)
+        k = len(times)
+        origin = _rows(origins_m, k, 3, "origins_m")
+        rows = [origin]
+        speeds = []
+        arrow_time_s = float(arrow_time_s)
+        if k and arrow_time_s == 0.0:
+            raise ZeroDivisionError("float division by zero")  # the speed, length / time
+        for name, velocity in (("nominal_mps", nominal_mps), ("safe_mps", safe_mps)):
+            length, shaft, head, quat = _arrow_geometry(_rows(velocity, k, 3, name), arrow_time_s)
+            rows.append(np.column_stack([quat, shaft, head]))
+            with np.errstate(all="ignore"):
+                speeds.append(_texts(length / arrow_time_s, "{:.3f}".format))
+        channel_id = self._json_channel(topic, "foxglove.SceneUpdate")
+        for values in rows:
+            if not np.isfinite(values).all():
+                why = _json_number_error(values)
+                raise LogError(f"cannot write a non-finite value on {topic}: {why}", self.path)
+        # one template for the whole message; every number is rendered column by column
+        template = self._arrows_template(frame_id)
+        o = [_texts(c) for c in origin.T]
+        a = [_texts(c) for c in rows[1].T]
+        b = [_texts(c) for c in rows[2].T]
+        s = list(map(str, secs))
+        ns = list(map(str, nsecs))
+        data = [
+            (template % row).encode()
+            for row in zip(s, ns, speeds[0], *o, *a, s, ns, speeds[1], *o, *b)
+        ]
+        self._add_batch(channel_id, channel_id, times, data)
+
+    # -- low level, batched
+    def _json_channel(self, topic: str, schema_name: str) -> int:
+        """The channel of JSON messages with schema ``schema_name`` on ``topic``."""
+        self._require_open()
+        key = ("json", topic, schema_name)
+        channel_id = self._channels.get(key)
+        if channel_id is None:
+            schema_id = self._json_schema_ids.get(schema_name)
+            if schema_id is None:
+                schema_id = self._mcap.register_schema(
+                    schema_name, "jsonschema", _schema_bytes(schema_name)
+                )
+                self._json_schema_ids[schema_name] = schema_id
+            channel_id = self._mcap.register_channel(topic, "json", schema_id)
+            self._channels[key] = channel_id
+        return channel_id
+
+    def _add_batch(self, channel_id: int, key, times: list[int], data: list[bytes]) -> None:
+        """Messages on ``channel_id``, numbered on in sequence ``key`` (see _count)."""
+        first = self._sequence.get(key, 0)
+        self._mcap.add_messages(channel_id, times, data, first)
+        self._sequence[key] = first + len(data)
+        self.message_count += len(data)
 
 
 def _odometry(time_ns: int, frame: str, child: str, pose: dict, velocity) -> dict:

@@ -23,7 +23,10 @@ import numpy as np
 
 from .errors import InputError, LogError
 
-__all__ = ["BodyShape", "parse_body", "ReplayReport", "align", "replay_log", "truth_clearance"]
+__all__ = [
+    "BodyShape", "parse_body", "ReplayReport", "align", "step_minima", "write_output", "replay_log", "replay_many",
+    "truth_clearance",
+]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -259,7 +262,7 @@ def replay_log(
     from .atomic import atomic_path, check_writable
     from .barrier import FilterConfig, FilterStatus, SafetyFilter
     from .distance_map import DistanceMap
-    from .logs import DEFAULT_TOPICS, LogWarning, LogWriter, iter_log_messages, read_log
+    from .logs import DEFAULT_TOPICS, LogWarning, read_log
     from .pose import GatePose
 
     for p in (out, report_path, plot_path):
@@ -282,15 +285,7 @@ def replay_log(
     k = len(al.time_ns)
     t_s = (al.time_ns - flight.start_time_ns) / 1e9
     corr = np.linalg.norm(r.u - al.u_nominal_world, axis=1)
-    d_step = np.where(al.gate_active, r.d, np.nan)
-    with np.errstate(all="ignore"):
-        d_min = np.nanmin(np.where(np.isnan(d_step), np.inf, np.maximum(d_step, 0.0)), axis=1) if G else np.full(k, np.nan)
-    d_min = np.where(np.isinf(d_min), np.nan, d_min)
-    # h is -inf in collision; those steps are counted by status, min h is over the others
-    h_step = np.where(al.gate_active & np.isfinite(r.h), r.h, np.nan)
-    with np.errstate(all="ignore"):
-        h_min = np.nanmin(np.where(np.isnan(h_step), np.inf, h_step), axis=1) if G else np.full(k, np.nan)
-    h_min = np.where(np.isinf(h_min), np.nan, h_min)
+    d_min, h_min = step_minima(al, r)
 
     def at_min(values):
         if not np.isfinite(values).any():
@@ -330,31 +325,12 @@ def replay_log(
             "max_deviation_m": float(np.linalg.norm(loop - al.position_m, axis=1).max()),
         }
 
-    # safe commands back in the input command's frame
-    u_out = r.u
-    if flight.cmd_frame == "body":
-        from .pose import rotation_from_quaternion
-
-        u_out = np.einsum("kji,kj->ki", rotation_from_quaternion(al.quat_wxyz), r.u)
     if out is not None:
-        status_names = {int(s): s.name for s in FilterStatus}
-        with LogWriter(out, flight.encoding, force=force) as w:
-            for name, data in flight.metadata.items():
-                w.add_metadata(name, data)
-            # read_log already reported what could not be read (flight.warnings)
-            for msg in iter_log_messages(log_path, decode=False, report=[]):
-                w.copy_message(msg)
-            gid0 = int(al.gate_ids[0]) if G else -1
-            for i in range(k):  # one message per step and topic
-                if progress is not None and i % 2000 == 0:
-                    progress(i, k)
-                w.write_safe_command(int(al.time_ns[i]), u_out[i], flight.cmd_frame, like=flight.command_channel)
-                w.write_diagnostics(
-                    int(al.time_ns[i]), d_m=float(d_min[i]), h=float(h_min[i]), margin=float(r.margin[i]),
-                    modified=bool(r.modified[i]), feasible=bool(r.feasible[i]),
-                    status=status_names[int(r.status[i])], gate_id=gid0 if G == 1 else -1,
-                )  # fmt: skip
-                w.write_scene_arrows(int(al.time_ns[i]), al.position_m[i], al.u_nominal_world[i], r.u[i])
+        if progress is not None:
+            progress(0, k)
+        write_output(out, log_path, flight, al, r, d_min, h_min, force=force)
+        if progress is not None:
+            progress(k, k)
         rep.output = str(out)
     if plot_path is not None:
         _plot(plot_path, al, r, t_s, d_min, h_min, loop, config, force)
@@ -362,6 +338,45 @@ def replay_log(
         with atomic_path(report_path, force=force) as tmp:
             tmp.write_text(json.dumps(asdict(rep), indent=2, default=float))
     return rep
+
+
+def step_minima(al: Aligned, r) -> tuple[np.ndarray, np.ndarray]:
+    """Per step, the smallest distance (clipped at 0) and the smallest finite h over the gates in view (NaN: none).
+
+    h is -inf in collision; those steps are counted by their status instead.
+    """
+    k, G = al.gate_active.shape
+    if G == 0:
+        return np.full(k, np.nan), np.full(k, np.nan)
+    with np.errstate(all="ignore"):
+        d = np.where(al.gate_active & ~np.isnan(r.d), np.maximum(r.d, 0.0), np.inf).min(axis=1)
+        h = np.where(al.gate_active & np.isfinite(r.h), r.h, np.inf).min(axis=1)
+    return np.where(np.isinf(d), np.nan, d), np.where(np.isinf(h), np.nan, h)
+
+
+def write_output(out, log_path, flight, al: Aligned, r, d_min, h_min, force: bool = False) -> None:
+    """The replayed log: every input message and metadata record copied, plus safe commands (in the
+    input command's frame and type), diagnostics and scene arrows, one of each per step."""
+    from .barrier import FilterStatus
+    from .logs import LogWriter
+    from .pose import rotation_from_quaternion
+
+    u_out = r.u
+    if flight.cmd_frame == "body":
+        u_out = np.einsum("kji,kj->ki", rotation_from_quaternion(al.quat_wxyz), r.u)
+    names = {int(s): s.name for s in FilterStatus}
+    G = len(al.gate_ids)
+    with LogWriter(out, flight.encoding, force=force) as w:
+        for name, data in flight.metadata.items():
+            w.add_metadata(name, data)
+        # read_log already reported what could not be read (flight.warnings)
+        w.copy_log(log_path, report=[])
+        w.write_safe_commands(al.time_ns, u_out, flight.cmd_frame, like=flight.command_channel)
+        w.write_diagnostics_batch(
+            al.time_ns, d_m=d_min, h=h_min, margin=r.margin, modified=r.modified, feasible=r.feasible,
+            status=[names[s] for s in r.status.tolist()], gate_id=int(al.gate_ids[0]) if G == 1 else -1,
+        )  # fmt: skip
+        w.write_scene_arrows_batch(al.time_ns, al.position_m, al.u_nominal_world, r.u)
 
 
 def _plot(path, al, r, t_s, d_min, h_min, loop, config, force):

@@ -9,7 +9,7 @@ import warnings
 import numpy as np
 import pytest
 
-from sbc_cli.errors import LogError, OutputExistsError
+from sbc_cli.errors import InputError, LogError, OutputExistsError
 from sbc_cli.logs import (
     JSON_SCHEMAS,
     ROS2_MSGDEFS,
@@ -970,3 +970,252 @@ def test_warnings_module_not_used_by_read_log(tmp_path):
         log = read_log(cut)
     # only the summary was cut: every message is there and nothing to warn about
     assert len(log.pose_time_ns) == 5
+
+
+# --------------------------------------------------------------------------- batched writing
+
+
+def _filter_outputs(k=300, seed=3):
+    rng = np.random.default_rng(seed)
+    t = T0 + DT * np.arange(k)
+    origin = rng.normal(size=(k, 3)) * 10
+    nominal = rng.normal(size=(k, 3)) * 4
+    safe = nominal.copy()
+    safe[::7] = 0.0  # zero arrows
+    safe[1::11] = [-2.5, 0.0, 0.0]  # along -x
+    safe[2::13] = [1e-13, 0.0, 0.0]  # shorter than the zero threshold
+    safe[3::5] *= 0.01  # shorter than the head
+    d = rng.random(k)
+    d[::9] = np.nan
+    h = rng.normal(size=k)
+    h[1::9] = -np.inf
+    margin = rng.random(k) * 0.1
+    status = np.array(["UNMODIFIED", "MODIFIED", "INFEASIBLE", "COLLISION"])[rng.integers(0, 4, k)]
+    return t, origin, nominal, safe, d, h, margin, rng.random(k) < 0.3, rng.random(k) < 0.9, status
+
+
+def _payloads(path, topic):
+    return [(m.log_time_ns, m.sequence, m.data) for m in iter_log_messages(path, decode=False) if m.topic == topic]  # fmt: skip
+
+
+@pytest.mark.parametrize("encoding", ["json", "ros2"])
+def test_batched_writers_write_the_per_message_bytes(tmp_path, encoding):
+    t, origin, nominal, safe, d, h, margin, modified, feasible, status = _filter_outputs()
+    one, many = tmp_path / "one.mcap", tmp_path / "many.mcap"
+    with LogWriter(one, encoding) as w:
+        for i in range(len(t)):
+            w.write_safe_command(t[i], safe[i], "body")
+            w.write_diagnostics(
+                t[i], d_m=d[i], h=h[i], margin=margin[i], modified=modified[i],
+                feasible=feasible[i], status=status[i], gate_id=i % 8,
+            )  # fmt: skip
+            w.write_scene_arrows(t[i], origin[i], nominal[i], safe[i], frame_id="odom")
+    with LogWriter(many, encoding) as w:
+        w.write_safe_commands(t, safe, "body")
+        w.write_diagnostics_batch(
+            t, d_m=d, h=h, margin=margin, modified=modified, feasible=feasible, status=status,
+            gate_id=np.arange(len(t)) % 8,
+        )  # fmt: skip
+        w.write_scene_arrows_batch(t, origin, nominal, safe, frame_id="odom")
+        assert w.message_count == 3 * len(t)
+    for topic in ("/sbc/safe_cmd", "/sbc/diagnostics", "/sbc/arrows"):
+        a, b = _payloads(one, topic), _payloads(many, topic)
+        assert len(a) == len(t) and a == b, topic
+    # the rendered JSON is what json.dumps gives for the per-message dicts
+    for topic, schema in (("/sbc/diagnostics", "sbc.FilterDiagnostics"), ("/sbc/arrows", "foxglove.SceneUpdate")):  # fmt: skip
+        for _, _, data in _payloads(many, topic):
+            payload = json.loads(data)
+            assert json.dumps(payload, separators=(",", ":")).encode() == data
+            assert not _validate(payload, load_schema(schema))
+    diag = [json.loads(x[2]) for x in _payloads(many, "/sbc/diagnostics")]
+    assert diag[0]["d_m"] is None and diag[1]["h"] is None and diag[2]["d_m"] == d[2]
+    assert [x["status"] for x in diag] == status.tolist()
+
+
+def test_batched_arrows_match_the_geometry(tmp_path):
+    t, origin, nominal, safe, *_ = _filter_outputs(60)
+    path = tmp_path / "a.mcap"
+    with LogWriter(path) as w:
+        w.write_scene_arrows_batch(t, origin, nominal, safe, arrow_time_s=0.5)
+    for i, (_, _, data) in enumerate(_payloads(path, "/sbc/arrows")):
+        entities = json.loads(data)["entities"]
+        for entity, v in zip(entities, (nominal[i], safe[i]), strict=True):
+            arrow = entity["arrows"][0]
+            length = 0.5 * np.linalg.norm(v)
+            # as the per-message writer always did: an arrow shorter than the head (0.15 m)
+            # gets a shaft and a head of that length each
+            drawn = length if length > 0.15 else 2 * length
+            assert arrow["shaft_length"] + arrow["head_length"] == pytest.approx(drawn)
+            assert entity["metadata"][0]["value"] == f"{np.linalg.norm(v):.3f}"
+            q = arrow["pose"]["orientation"]
+            q = np.array([q["x"], q["y"], q["z"], q["w"]])
+            assert np.linalg.norm(q) == pytest.approx(1.0)
+            if length > 1e-12:  # the arrow's +x axis, rotated by q, is along v
+                x, y, z, w_ = q
+                axis = [1 - 2 * (y * y + z * z), 2 * (x * y + w_ * z), 2 * (x * z - w_ * y)]
+                np.testing.assert_allclose(axis, v / np.linalg.norm(v), atol=1e-9)
+            assert arrow["pose"]["position"] == dict(zip("xyz", origin[i].tolist(), strict=True))
+
+
+def test_batched_safe_commands_like_the_input_channel(tmp_path):
+    from sbc_cli.logs import ChannelInfo
+
+    v = np.stack([np.arange(5.0), np.ones(5), -np.arange(5.0)], axis=1)
+    t = T0 + DT * np.arange(5)
+    for schema in ("nav_msgs/msg/Odometry", "geometry_msgs/msg/TwistStamped"):
+        like = ChannelInfo(1, "/cmd", "cdr", schema, "ros2msg", ROS2_MSGDEFS[schema].encode(), {})
+        one, many = tmp_path / "one.mcap", tmp_path / "many.mcap"
+        with LogWriter(one, "ros2", force=True) as w:
+            for i in range(5):
+                w.write_safe_command(t[i], v[i], "world", like=like)
+        with LogWriter(many, "ros2", force=True) as w:
+            w.write_safe_commands(t, v, "world", like=like)
+        assert _payloads(one, "/sbc/safe_cmd") == _payloads(many, "/sbc/safe_cmd")
+        with LogWriter(many, "ros2", force=True) as w:  # readable as the command topic
+            w.write_pose(t[0], [0, 0, 0], [0, 0, 0, 1])
+            w.write_safe_commands(t, v, "world", like=like, topic="/policy/cmd")
+        log = read_log(many, LogTopics(gate=None, truth=None))
+        np.testing.assert_array_equal(log.cmd_velocity_mps, v)
+        assert log.command_channel.schema_name == schema and log.cmd_frame == "world"
+    with pytest.raises(LogError, match="encoding='ros2'"):
+        with LogWriter(tmp_path / "x.mcap", "json") as w:
+            w.write_safe_commands(t, v, "body", like=like)
+
+
+def test_batched_writers_refuse_what_the_per_message_ones_refuse(tmp_path):
+    t = T0 + DT * np.arange(3)
+    good = np.ones((3, 3))
+    bad = good.copy()
+    bad[1, 2] = np.nan
+    for call in (
+        lambda w: w.write_safe_commands(t, bad, "body"),
+        lambda w: w.write_scene_arrows_batch(t, bad, good, good),
+        lambda w: w.write_scene_arrows_batch(t, good, good, bad),
+        lambda w: w.write_scene_arrows(t[0], good[0], [np.inf, 0, 0], good[0]),
+    ):
+        with pytest.raises(LogError, match="non-finite value on /sbc/"):
+            with LogWriter(tmp_path / "a.mcap") as w:
+                call(w)
+        assert not (tmp_path / "a.mcap").exists()
+    with pytest.raises(LogError, match="non-finite"):
+        with LogWriter(tmp_path / "b.mcap", "ros2") as w:
+            w.write_safe_commands(t, bad, "body")
+    with pytest.raises(LogError, match="negative timestamp -5 ns"):
+        with LogWriter(tmp_path / "c.mcap") as w:
+            w.write_diagnostics_batch(
+                [0, -5], d_m=1.0, h=1.0, margin=0.0, modified=False, feasible=True, status="ok"
+            )
+    with pytest.raises(InputError, match="shape"):
+        with LogWriter(tmp_path / "d.mcap") as w:
+            w.write_safe_commands(t, np.ones((2, 3)), "body")
+    with pytest.raises(InputError, match="command frame"):
+        with LogWriter(tmp_path / "e.mcap") as w:
+            w.write_safe_commands(t, good, "map")
+
+
+@pytest.mark.parametrize("chunk_size", [256 * 1024, 1500])
+def test_copy_messages_equals_copy_message(tmp_path, chunk_size):
+    src = _write_log(tmp_path / "in.mcap", "ros2", n=300, diagnostics=True)
+    one, many = tmp_path / "one.mcap", tmp_path / "many.mcap"
+    with LogWriter(one, "ros2", chunk_size=chunk_size) as w:
+        for m in iter_log_messages(src, decode=False):
+            w.copy_message(m)
+        w.write_safe_command(T0, [1, 2, 3], "body")
+    with LogWriter(many, "ros2", chunk_size=chunk_size) as w:
+        assert w.copy_messages(iter_log_messages(src, decode=False)) == w.message_count
+        w.write_safe_command(T0, [1, 2, 3], "body")
+    assert one.read_bytes() == many.read_bytes()
+
+
+def test_writer_writes_what_the_mcap_writer_writes(tmp_path):
+    """Our MCAP writer is byte-compatible with mcap.writer.Writer (defaults)."""
+    import io
+    import random
+
+    from mcap.writer import CompressionType, Writer
+
+    from sbc_cli.logs import _McapWriter
+
+    kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "": CompressionType.NONE}
+    for compression, kind in kinds.items():
+        for seed in range(8):
+            rng = random.Random(seed)
+            chunk_size = rng.choice([100, 2000, 1 << 20])
+            a, b = io.BytesIO(), io.BytesIO()
+            ref = Writer(a, chunk_size=chunk_size, compression=kind)
+            ref.start(profile="p", library="lib")
+            ours = _McapWriter(b, chunk_size=chunk_size, compression=compression, profile="p", library="lib")  # fmt: skip
+            channels = []
+            for step in range(300):
+                op = rng.random()
+                if op < 0.05 or not channels:
+                    data = b"{}" * rng.randint(0, 5)
+                    for w in (ref, ours):
+                        sid = w.register_schema(f"s{step}", "jsonschema", data)
+                        meta = {"k": "v"} if step % 2 else {}
+                        cid = w.register_channel(f"/t{step}", "json", sid, meta)
+                    channels.append(cid)
+                elif op < 0.08:
+                    for w in (ref, ours):
+                        w.add_metadata(f"m{step}", {"a": "b"})
+                elif op < 0.2:
+                    cid, n, first = rng.choice(channels), rng.randint(0, 30), rng.randint(0, 99)
+                    times = [rng.randint(0, 10**12) for _ in range(n)]
+                    payloads = [bytes(rng.randint(0, 60)) for _ in range(n)]
+                    for i, (t, d) in enumerate(zip(times, payloads, strict=True)):
+                        ref.add_message(cid, t, d, t, first + i)
+                    ours.add_messages(cid, times, payloads, first)
+                elif op < 0.3:  # several channels at once, as copy_messages writes them
+                    n = rng.randint(0, 50)
+                    rows = [(rng.choice(channels), rng.randint(0, 10**12), rng.randint(0, 10**12), rng.randint(0, 99), bytes(rng.randint(0, 90))) for _ in range(n)]  # noqa: E501
+                    for cid, t, p, s, d in rows:
+                        ref.add_message(cid, t, d, p, s)
+                    columns = [list(c) for c in zip(*rows, strict=True)] if rows else [[]] * 5
+                    ours.add_records(*columns)
+                else:
+                    cid, t, s = rng.choice(channels), rng.randint(0, 10**12), rng.randint(0, 999)
+                    d = bytes(rng.randint(0, 300))
+                    ref.add_message(cid, t, d, t + 1, s)
+                    ours.add_message(cid, t, d, t + 1, s)
+            ref.finish()
+            ours.finish()
+            assert a.getvalue() == b.getvalue(), (compression, seed)
+
+
+def test_non_finite_and_malformed_skips_keep_the_first_reason(tmp_path):
+    msgs = _steps(6)
+    out = []
+    for topic, schema, payload, t in msgs:
+        data = json.dumps(payload).encode()
+        if topic == "/policy/cmd" and t == T0 + DT:
+            data = data.replace(b'"x": 1.0', b'"x": NaN')
+        if topic == "/policy/cmd" and t == T0 + 3 * DT:
+            data = b"[1, 2]"
+        if topic == "/perception/gate" and t == T0 + 2 * DT:
+            data = data.replace(b'"gate_id": 0', b'"gate_id": 1e400')  # int(inf)
+        out.append((topic, schema, data, t))
+    log = read_log(_raw_json_log(tmp_path / "a.mcap", out))
+    assert log.skipped == {"/policy/cmd": 2, "/perception/gate": 1}
+    assert log.warnings[0].startswith("skipped 1 messages on /perception/gate: malformed message (")
+    assert log.warnings[1] == "skipped 2 messages on /policy/cmd: non-finite values"
+    np.testing.assert_array_equal(log.cmd_time_ns, T0 + DT * np.array([0, 2, 4, 5]))
+
+
+@pytest.mark.parametrize("topics", [None, ["/drone/pose", "/sbc/arrows"]])
+def test_copy_log_equals_copying_each_message(tmp_path, topics):
+    src = _write_log(tmp_path / "in.mcap", "json", n=300, diagnostics=True, chunk_size=3000)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(src.read_bytes()[: src.stat().st_size * 2 // 3])
+    for log in (src, cut):
+        one, many = tmp_path / "one.mcap", tmp_path / "many.mcap"
+        a, b = [], []
+        with LogWriter(one, chunk_size=2000, force=True) as w:
+            for m in iter_log_messages(log, topics=topics, decode=False, report=a):
+                w.copy_message(m)
+        with LogWriter(many, chunk_size=2000, force=True) as w:
+            assert w.copy_log(log, topics=topics, report=b) == w.message_count > 0
+        assert one.read_bytes() == many.read_bytes() and a == b
+        assert (log == cut) == bool(b)
+    with pytest.raises(LogError, match="stopped at byte offset"):
+        with LogWriter(tmp_path / "x.mcap") as w:
+            w.copy_log(cut, strict=True)
