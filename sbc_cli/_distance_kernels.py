@@ -162,7 +162,8 @@ def cell_distances(
             if o < 0:
                 continue
             out_d[o] = sign * dist
-            if dist > 1e-300:
+            # below 1e-100 m the point is on the surface (and squares of the offsets underflow)
+            if dist > 1e-100:
                 out_g[o, 0] = sign * dx / dist
                 out_g[o, 1] = sign * dy / dist
                 out_g[o, 2] = sign * dz / dist

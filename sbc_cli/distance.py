@@ -19,7 +19,7 @@ How it is exact and fast (whole-array numpy, no loop over points):
    generalised winding number (inside where it exceeds 1/2).
 
 Ties (points equidistant from several triangles, the medial axis) go to the triangle
-of lowest index; on the surface itself (``d = 0``) the gradient is the feature's unit
+of lowest index; on the surface itself (``|d| <= 1e-100`` m) the gradient is the feature's unit
 pseudo-normal.
 """
 

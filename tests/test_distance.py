@@ -523,3 +523,9 @@ def test_rotated_soup_union_signs_half_turn_about_diagonal():
     wrong = (dr > 1e-6) & (d < 0)
     assert not wrong.any(), f"{wrong.sum()} outside points have d < 0, e.g. gate-frame p={p[wrong][0]}, d={d[wrong][0]:.3f}, true {dr[wrong][0]:.3f}"
     assert np.abs(d - dr).max() <= 1e-6
+
+
+def test_point_a_denormal_away_from_the_surface():
+    """Found by hypothesis: 1.9e-158 m off a face the squared offset underflows; the
+    gradient must still be a unit vector (the surface's normal there)."""
+    _check_point(np.array([-0.075, 1.85571289e-158, 0.9]))
