@@ -25,7 +25,10 @@ units because rows are normalised to unit normals first):
   duplicate rows lose nothing by this. *Known limit:* for two rows within ~1e-10 rad of
   (anti)parallel but not exactly so, whose intersection is the optimum (a wedge thinner than
   the rounding of the normals), the result is the least-cost feasible candidate -- feasible,
-  but possibly not optimal -- or INFEASIBLE.
+  but possibly not optimal -- or INFEASIBLE. Farther from parallel the answer is the optimum
+  to rounding, but the KKT multipliers of two rows an angle ``theta`` from (anti)parallel
+  grow like ``1/theta``, so the KKT residual (complementary slackness ``lambda_i r_i``)
+  grows like ``eps / theta`` times the scale: about 1e-9 needs ``theta >~ 1e-4`` rad.
 """
 
 from __future__ import annotations
@@ -681,26 +684,12 @@ def solve_sbc_qp(A, b, u_nominal, alpha):
         status = np.where((u == u0).all(axis=1), np.int8(QPStatus.UNMODIFIED), np.int8(QPStatus.MODIFIED))
         return u, status
     u0c = np.ascontiguousarray(u0.T)
+    n, beta, zinf = _normalise_rows(A, b)
     if m == 1:
-        # direct normalisation of the single row (3, N): avoids the (N, m, 3) machinery
-        a = np.array(A[:, 0, :].T, order="C")  # a copy (never a view: a is scaled in place)
-        mx = np.abs(a).max(axis=0)  # scale first: |a|^2 must not overflow or underflow
-        zero = mx == 0
-        mx[zero] = 1.0
-        a /= mx
-        na = np.sqrt(_dot(a, a))
-        na[zero] = 1.0
-        n1 = a / na
-        with np.errstate(over="ignore"):
-            beta1 = np.clip(b[:, 0] / mx / na, -_BIG, _BIG)
-        zinf = zero & (b[:, 0] > 0)
-        if zero.any():
-            n1[:, zero] = 0.0
-            beta1[zero] = -np.inf  # void: the row is ignored, u is the ball projection
-        u, status = _solve_one_row(n1, beta1, u0c, al)
+        # the closed form for a single row (zero rows are void: beta = -inf)
+        u, status = _solve_one_row(n[:, 0, :], beta[0], u0c, al)
         status[zinf] = QPStatus.INFEASIBLE
         return np.ascontiguousarray(u.T), status
-    n, beta, zinf = _normalise_rows(A, b)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         u, found, unmod = _solve_predicted(n, beta, u0c, al)
     status = np.where(unmod, np.int8(QPStatus.UNMODIFIED), np.int8(QPStatus.MODIFIED))
