@@ -51,6 +51,10 @@ def obstacle_for(mesh: str | Path | None, gate: GateSpec | None, package_path=No
         obstacle = square_gate(gate.outer_m, gate.inner_m, gate.depth_m)
         label = f"square gate outer={gate.outer_m} inner={gate.inner_m} depth={gate.depth_m}"
         return obstacle, label, None
+    if mesh is None and not SAMPLE_GATE.exists():
+        # an installed package has no samples/ folder: the sample gate is this parametric
+        # gate (samples/gate.stl was written from it), so build that
+        return obstacle_for(None, GateSpec(), package_path)
     path = Path(mesh) if mesh is not None else SAMPLE_GATE
     return load_mesh(path, package_path=package_path), path.name, sha256_file(path)
 

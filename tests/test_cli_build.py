@@ -366,3 +366,13 @@ def test_python_m_error_is_one_line(tmp_path):
     assert p.returncode == 1
     assert "Traceback" not in p.stderr
     assert p.stderr.strip().splitlines() == [f"error: {tmp_path / 'nope.stl'}: no such file"]
+
+
+def test_default_mesh_without_samples_folder_is_the_parametric_gate(monkeypatch, tmp_path):
+    """An installed package has no samples/: the default build is the gate samples/gate.stl was made from."""
+    import sbc_cli.build as build
+
+    monkeypatch.setattr(build, "SAMPLE_GATE", tmp_path / "missing.stl")
+    obstacle, label, digest = build.obstacle_for(None, None)
+    assert label.startswith("square gate") and digest is None
+    np.testing.assert_allclose(obstacle.bounds_m, [[-0.075, 0.075], [-1.05, 1.05], [-1.05, 1.05]])
