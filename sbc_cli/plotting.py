@@ -192,7 +192,6 @@ def plot_field(
         raise InputError(f"{out}: output must end in .png, .pdf or .svg")
     if not (isinstance(dpi, int) and 10 <= dpi <= 1200):
         raise InputError(f"--dpi must be between 10 and 1200, got {dpi}")
-    check_writable(out, force)
     config = config or FilterConfig()
     planes = ["xy", "yz"] if plane == "both" else [plane]
     maps = [(Path(map_path), DistanceMap.load(map_path))]
@@ -202,6 +201,7 @@ def plot_field(
     for i, (_, dm) in enumerate(maps):
         for pl in planes:
             fields[i, pl] = safe_action_field(dm, pl, config, at_m, step_m, velocity_mps, directions, sphere, nominal_mps)
+    check_writable(out, force)  # after the inputs: a bad map or option is reported first
     vmin = min(float(dm.distance.min()) for _, dm in maps)
     vmax = max(float(dm.distance.max()) for _, dm in maps)
     nr, nc = len(planes), len(maps)
