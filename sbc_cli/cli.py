@@ -26,6 +26,9 @@ app = typer.Typer(
     help="Safety barrier certificates around deep control policies: distance maps, inflation, filtering, replay.",
 )
 console = Console()
+if not console.is_terminal:
+    # piped or captured output: rich would assume 80 columns and cut the tables' cells
+    console = Console(width=140)
 err_console = Console(stderr=True)
 _state = {"debug": False}
 
