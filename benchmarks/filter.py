@@ -27,7 +27,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
+from kkt import kkt_residual  # noqa: E402  (the test suite's definition)
 from sbc_cli.qp import QPStatus, solve_sbc_qp, solve_sbc_qp_1  # noqa: E402
 
 
@@ -41,28 +43,6 @@ def make_problems(rng, n, m):
     u0 = rng.normal(size=(n, 3))
     u0 *= (2.5 * rng.uniform(0, 1, (n, 1)) ** (1 / 3)) / np.linalg.norm(u0, axis=1, keepdims=True)
     return A, b, u0, 2.0
-
-
-def kkt_residual(A, b, u0, alpha, u):
-    """Primal feasibility, NNLS stationarity and complementary slackness (see tests/test_qp.py)."""
-    from scipy.optimize import nnls
-
-    r = A @ u - b
-    nu = np.linalg.norm(u)
-    prim = max(0.0, nu - alpha, -r.min())
-    act = [i for i in range(len(b)) if r[i] <= 1e-10 * (1 + np.linalg.norm(A[i]))]
-    cols = [A[i] for i in act]
-    ball = nu >= alpha - 1e-10
-    if ball:
-        cols.append(-u)
-    g = u - u0
-    if not cols:
-        return max(prim, np.abs(g).max())
-    lam, res = nnls(np.array(cols).T, g)
-    comp = max([abs(lam[j] * r[i]) for j, i in enumerate(act)] + [0.0])
-    if ball:
-        comp = max(comp, abs(lam[-1] * (nu * nu - alpha * alpha)))
-    return max(prim, res, comp)
 
 
 def time_ours_scalar(A, b, u0, alpha, reps=7):

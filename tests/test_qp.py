@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
-from scipy.optimize import nnls
-
+from kkt import kkt_residual
 from sbc_cli.errors import InputError
 from sbc_cli.qp import QPStatus, max_margin, solve_sbc_qp, solve_sbc_qp_1
 
@@ -17,27 +16,6 @@ clarabel = pytest.importorskip("clarabel")
 import scipy.sparse as sp  # noqa: E402
 
 KKT_TOL = 1e-9
-
-
-def kkt_residual(A, b, u0, alpha, u):
-    """Largest violation of: primal feasibility, stationarity u - u0 = sum lam a - mu u with
-    lam, mu >= 0 (NNLS over the near-active constraints), complementary slackness."""
-    r = A @ u - b if len(b) else np.zeros(0)
-    nu = np.linalg.norm(u)
-    prim = max([0.0, nu - alpha] + ([-r.min()] if len(b) else []))
-    act = [i for i in range(len(b)) if r[i] <= 1e-10 * (1 + np.linalg.norm(A[i]))]
-    cols = [A[i] for i in act]
-    ball = nu >= alpha - 1e-10
-    if ball:
-        cols.append(-u)
-    g = u - u0
-    if not cols:
-        return max(prim, np.abs(g).max())
-    lam, res = nnls(np.array(cols).T, g)
-    comp = max([abs(lam[j] * r[i]) for j, i in enumerate(act)] + [0.0])
-    if ball:
-        comp = max(comp, abs(lam[-1] * (nu * nu - alpha * alpha)))
-    return max(prim, res, comp)
 
 
 def clarabel_qp(A, b, u0, alpha):

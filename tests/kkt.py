@@ -1,0 +1,29 @@
+"""The KKT residual of the SBC QP, shared by tests/test_qp.py and benchmarks/filter.py."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import nnls
+
+__all__ = ["kkt_residual"]
+
+
+def kkt_residual(A, b, u0, alpha, u):
+    """Largest violation of: primal feasibility, stationarity u - u0 = sum lam a - mu u with
+    lam, mu >= 0 (NNLS over the near-active constraints), complementary slackness."""
+    r = A @ u - b if len(b) else np.zeros(0)
+    nu = np.linalg.norm(u)
+    prim = max([0.0, nu - alpha] + ([-r.min()] if len(b) else []))
+    act = [i for i in range(len(b)) if r[i] <= 1e-10 * (1 + np.linalg.norm(A[i]))]
+    cols = [A[i] for i in act]
+    ball = nu >= alpha - 1e-10
+    if ball:
+        cols.append(-u)
+    g = u - u0
+    if not cols:
+        return max(prim, np.abs(g).max())
+    lam, res = nnls(np.array(cols).T, g)
+    comp = max([abs(lam[j] * r[i]) for j, i in enumerate(act)] + [0.0])
+    if ball:
+        comp = max(comp, abs(lam[-1] * (nu * nu - alpha * alpha)))
+    return max(prim, res, comp)
