@@ -34,10 +34,11 @@ import math
 import re
 import struct
 import sys
+import threading
 import warnings
 import zlib
 from array import array
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from functools import cache
@@ -474,10 +475,89 @@ def _chunk_records(data: bytes, partial: bool = False) -> list:
     return records
 
 
-def _scan_batches(path: Path, state: _ScanState) -> Iterator[list]:
-    """Yield the Message records of the data section in file order, in lists.
+# Read chunks as arrays with the kernels of _log_kernels (False: message by message, the
+# reference the tests compare the kernels with)
+_COLUMNS = True
 
-    A message is a tuple ``(channel_id, log_time, data, publish_time, sequence)``; only
+
+class _Columns:
+    """A run of Message records of one decompressed chunk, as arrays (no object per message).
+
+    ``buf`` is the chunk's records (uint8, a view of ``data``); message ``i`` has its record
+    at ``rec_start[i]`` (``rec_len[i]`` bytes with the header) and its payload at
+    ``start[i]:end[i]``; the other columns are the record's fields (int64).
+    """
+
+    __slots__ = ("data", "buf", "channel", "log_time", "publish_time", "sequence", "start", "end",
+                 "rec_start", "rec_len")  # fmt: skip
+
+    def __init__(self, data, buf, channel, log_time, publish_time, sequence, start, end, rec_start, rec_len):  # fmt: skip
+        self.data, self.buf = data, buf
+        self.channel, self.log_time, self.publish_time, self.sequence = channel, log_time, publish_time, sequence  # fmt: skip
+        self.start, self.end, self.rec_start, self.rec_len = start, end, rec_start, rec_len
+
+    def __len__(self) -> int:
+        return len(self.channel)
+
+    def take(self, index) -> _Columns:
+        """The messages ``index`` (a boolean mask or integer indexes), in that order."""
+        return _Columns(self.data, self.buf, *(getattr(self, k)[index] for k in self.__slots__[2:]))
+
+    def payloads(self) -> list[bytes]:
+        data = self.data
+        return [data[a:b] for a, b in zip(self.start.tolist(), self.end.tolist())]
+
+    def tuples(self) -> list[tuple]:
+        """The messages as _chunk_records gives them: (channel, log time, data, publish, sequence)."""
+        return list(
+            zip(self.channel.tolist(), self.log_time.tolist(), self.payloads(),
+                self.publish_time.tolist(), self.sequence.tolist())
+        )  # fmt: skip
+
+
+def _chunk_columns(data: bytes) -> list:
+    """:func:`_chunk_records` with the runs of messages as :class:`_Columns`.
+
+    Falls back to :func:`_chunk_records` (which words the damage) unless the records tile
+    the chunk exactly and every log time fits in int64.
+    """
+    from ._log_kernels import SCAN_OK, scan_records
+
+    buf = np.frombuffer(data, dtype=np.uint8)
+    n, opcode, start, length, channel, sequence, log_time, publish_time, code, _ = scan_records(buf)
+    if code != SCAN_OK or (n and int(log_time[:n].max()) >= 1 << 63):
+        return _chunk_records(data)
+    opcode = opcode[:n]
+    other = np.flatnonzero(opcode != _OP_MESSAGE).tolist()
+    if not other:
+        return [_columns(data, buf, np.arange(n), start, length, channel, sequence, log_time, publish_time)]  # fmt: skip
+    records, lo = [], 0
+    for k in [*other, n]:
+        if k > lo:
+            records.append(_columns(data, buf, np.arange(lo, k), start, length, channel, sequence, log_time, publish_time))  # fmt: skip
+        if k == n:
+            break
+        if opcode[k] in (_OP_SCHEMA, _OP_CHANNEL):
+            a = int(start[k])
+            records.extend(_chunk_records(data[a : a + 9 + int(length[k])]))
+        lo = k + 1
+    return records
+
+
+def _columns(data, buf, index, start, length, channel, sequence, log_time, publish_time) -> _Columns:
+    rec_start = start[index]
+    rec_len = length[index] + 9
+    return _Columns(
+        data, buf, channel[index], log_time[index].astype(np.int64), publish_time[index],
+        sequence[index], rec_start + 31, rec_start + rec_len, rec_start, rec_len,
+    )  # fmt: skip
+
+
+def _scan_batches(path: Path, state: _ScanState) -> Iterator[list | _Columns]:
+    """Yield the Message records of the data section in file order, in batches.
+
+    A batch is a :class:`_Columns` (the messages of a chunk) or a list of tuples
+    ``(channel_id, log_time, data, publish_time, sequence)`` (the rest); only
     messages on a channel defined before them are yielded. Schemas, channels and metadata
     go into ``state`` (a list is yielded before a schema or channel record that follows
     messages is filed, so a consumer sees each message with the channels defined before
@@ -542,7 +622,8 @@ def _scan_batches(path: Path, state: _ScanState) -> Iterator[list]:
                     )
                     if declared_data != len(chunk.data):
                         raise _ChunkDamaged(f"chunk data length {declared_data} exceeds the record")
-                    records = _chunk_records(_inflate(chunk, offset, path))
+                    inflated = _inflate(chunk, offset, path)
+                    records = _chunk_columns(inflated) if _COLUMNS else _chunk_records(inflated)
                 elif opcode == _OP_SCHEMA:
                     records = [Schema.read(stream)]
                 elif opcode == _OP_CHANNEL:
@@ -581,6 +662,19 @@ def _file_records(records: list, state: _ScanState) -> Iterator[list]:
     channels = state.channels
     batch: list = []
     for record in records:
+        if type(record) is _Columns:  # a run of messages (nothing else comes between them)
+            if batch:
+                state.messages += len(batch)
+                yield batch
+                batch = []
+            known = np.isin(record.channel, np.fromiter(channels, np.int64, len(channels)))
+            if not known.all():
+                state.unknown_channel += int(len(known) - known.sum())
+                record = record.take(known)
+            if len(record):
+                state.messages += len(record)
+                yield record
+            continue
         if type(record) is tuple:
             if record[0] in channels:
                 batch.append(record)
@@ -733,6 +827,8 @@ def iter_log_messages(
     undecodable = 0
     new = tuple.__new__  # LogMessage(...) without the keyword-argument overhead
     for batch in _scan_batches(path, state):
+        if type(batch) is _Columns:
+            batch = batch.tuples()
         for channel_id, log_time, data, publish_time, sequence in batch:
             info = infos.get(channel_id)
             if info is None:
@@ -943,18 +1039,149 @@ def _slow_pose(schema, p):
     return _pose_row(schema, p), None
 
 
+class _JsonFields:
+    """The fields a role reads from a JSON schema, as a key-path trie for ``json_extract``.
+
+    ``fields`` are ``(path, kind)``, a path a tuple of keys (str) and array indexes (int),
+    the kind one of ``number``, ``int``, ``string``; arrays are sized by their indexes.
+    :meth:`extract` returns what the fast row function of the schema returns, per message.
+    """
+
+    def __init__(self, fields, strings: dict[str, tuple[str, ...]] | None = None):
+        from . import _log_kernels as K
+
+        kinds = {"number": K.KIND_NUMBER, "int": K.KIND_INT, "string": K.KIND_STRING}
+        nodes: list[dict] = [{"kind": K.KIND_OBJECT, "slot": -1, "children": {}}]
+        slots: list[int] = []
+        self.slot_of: dict[tuple, int] = {}
+        for path, kind in fields:
+            node = 0
+            for depth, key in enumerate(path):
+                child = nodes[node]["children"].get(key)
+                if child is None:
+                    last = depth == len(path) - 1
+                    nxt = path[depth + 1] if not last else None
+                    child_kind = kinds[kind] if last else (K.KIND_ARRAY if isinstance(nxt, int) else K.KIND_OBJECT)  # fmt: skip
+                    nodes.append({"kind": child_kind, "slot": -1, "children": {}})
+                    child = nodes[node]["children"][key] = len(nodes) - 1
+                    if last:
+                        nodes[child]["slot"] = len(slots)
+                        self.slot_of[path] = len(slots)
+                        slots.append(kinds[kind])
+                node = child
+        keys = bytearray()
+        e_first, e_count, e_kstart, e_kend, e_index, e_child = [], [], [], [], [], []
+        for node in nodes:
+            e_first.append(len(e_child))
+            e_count.append(len(node["children"]))
+            for key, child in node["children"].items():
+                if isinstance(key, int):
+                    e_kstart.append(0), e_kend.append(0), e_index.append(key)
+                else:
+                    e_kstart.append(len(keys)), keys.extend(key.encode()), e_kend.append(len(keys))
+                    e_index.append(-1)
+                e_child.append(child)
+        i64 = lambda v: np.asarray(v, dtype=np.int64)  # noqa: E731
+        size = [max(c, default=-1) + 1 if n["kind"] == K.KIND_ARRAY else 0
+                for n in nodes for c in [list(n["children"])]]  # fmt: skip
+        self._trie = (
+            np.asarray([n["kind"] for n in nodes], np.int64), i64([n["slot"] for n in nodes]), i64(size),
+            i64(e_first), i64(e_count), i64(e_kstart), i64(e_kend), i64(e_index), i64(e_child),
+            np.frombuffer(bytes(keys) or b"\0", np.uint8), len(slots),
+        )  # fmt: skip
+        self._slot_kind = np.asarray(slots, np.int64)
+        self._strings = {}
+        for path, names in (strings or {}).items():
+            table = b"".join(n.encode() for n in names)
+            off = np.cumsum([0, *(len(n.encode()) for n in names)])
+            self._strings[self.slot_of[path]] = (names, np.frombuffer(table, np.uint8), off.astype(np.int64))  # fmt: skip
+
+    def extract(self, buf, starts, ends):
+        """(values (n, S) float64, strings {slot: (n,) index into its names, -1 absent}, ok (n,))."""
+        from . import _log_kernels as K
+
+        span, flags, ok = K.json_extract(buf, starts, ends, *self._trie)
+        values, good = K.json_numbers(buf, span, flags, self._slot_kind)
+        ok &= good
+        strings = {}
+        for slot, (_, table, off) in self._strings.items():
+            code = K.match_strings(buf, np.ascontiguousarray(span[:, slot]), table, off)
+            ok &= code >= 0
+            strings[slot] = code
+        return values, strings, ok
+
+    def names(self, path) -> tuple[str, ...]:
+        return self._strings[self.slot_of[path]][0]
+
+
+_XYZ = ("x", "y", "z")
+_XYZW = ("x", "y", "z", "w")
+
+
+@cache
+def _json_fields(schema: str) -> _JsonFields | None:
+    """The trie of a role's JSON schema (None: no fast path, e.g. sbc.GateTruth)."""
+    pose = [(("pose", "position", k), "number") for k in _XYZ]
+    pose += [(("pose", "orientation", k), "number") for k in _XYZW]
+    if schema == "foxglove.PoseInFrame":
+        return _JsonFields(pose)
+    if schema == "sbc.VelocityCommand":
+        return _JsonFields([(("frame_id",), "string"), *((("linear", k), "number") for k in _XYZ)],
+                           {("frame_id",): ("world", "body")})  # fmt: skip
+    if schema == "sbc.GateEstimate":
+        fields = [(("gate_id",), "int"), (("frame_id",), "string"), *pose]
+        fields += [(("error_bounds", "translation_m", i), "number") for i in range(3)]
+        fields += [(("error_bounds", "yaw_deg"), "number")]
+        return _JsonFields(fields, {("frame_id",): ("world", "drone")})
+    return None
+
+
+def _json_rows(schema: str, buf, starts, ends):
+    """Rows (n, W) of the fast row function, the frame per message (or None) and ok (n,)."""
+    fields = _json_fields(schema)
+    values, strings, ok = fields.extract(buf, starts, ends)
+    if schema == "foxglove.PoseInFrame":
+        return values, None, ok
+    frame_slot = fields.slot_of[("frame_id",)]
+    frames = (fields.names(("frame_id",)), strings[frame_slot])
+    if schema == "sbc.VelocityCommand":
+        return values[:, 1:4], frames, ok
+    return np.delete(values, frame_slot, axis=1), frames, ok  # gate id, pose, bounds, yaw
+
+
 class _Topic:
     """What read_log keeps per topic."""
 
-    __slots__ = ("topic", "role", "count", "last_time", "rows", "times", "frames")
+    __slots__ = ("topic", "role", "count", "last_time", "rows", "times", "frames", "blocks")
 
     def __init__(self, topic: str, role: str | None):
         self.topic, self.role = topic, role
         self.count = 0
         self.last_time: int | None = None
-        self.rows: list = []
+        self.rows: list = []  # rows and times of single messages, before ``blocks``
         self.times: list[int] = []
         self.frames: set[str] = set()
+        self.blocks: list[tuple[np.ndarray, np.ndarray]] = []  # (times (n,), rows (n, W))
+
+    def flush(self) -> None:
+        """Move the single rows into ``blocks`` (before a block is appended)."""
+        if self.rows:
+            width = _ROW_WIDTH[self.role]
+            rows = np.asarray(self.rows, dtype=float).reshape(-1, width)
+            self.blocks.append((np.asarray(self.times, dtype=np.int64), rows))
+            self.rows, self.times = [], []
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """All times (n,) int64 and rows (n, W) read, in order."""
+        self.flush()
+        width = _ROW_WIDTH[self.role]
+        if not self.blocks:
+            return np.zeros(0, np.int64), np.empty((0, width))
+        return (np.concatenate([t for t, _ in self.blocks]),
+                np.concatenate([r for _, r in self.blocks]).reshape(-1, width))  # fmt: skip
+
+
+_ROW_WIDTH = {"pose": 7, "command": 3, "gate": 12, "truth": 8}
 
 
 def _fmt_ns(ns: int) -> str:
@@ -1060,10 +1287,142 @@ def read_log(
     generation = state.generation
     malformed = (ValueError, KeyError, TypeError, AttributeError, OverflowError)
     isfinite = math.isfinite
+
+    def take(role, kind, decode, fast, slow, data) -> tuple:
+        """(rows, frame, None) of one message, or (None, None, why it is skipped)."""
+        try:
+            payload = decode(data)
+        except Exception as exc:  # noqa: BLE001 - a broken payload, whatever the decoder says
+            return None, None, f"malformed message (cannot decode: {exc!r})"
+        if fast is None:  # truth: several rows per message
+            try:
+                new = _truth_rows(kind, payload)
+            except malformed as exc:
+                return None, None, f"malformed message ({exc})"
+            if not np.all(np.isfinite(np.asarray(new, dtype=float))):
+                return None, None, "non-finite values"
+            return new, None, None
+        try:
+            try:
+                row, frame = fast(kind, payload)
+            except Exception:  # noqa: BLE001 - the slow path says what is wrong
+                row, frame = slow(kind, payload)
+            # bounds (the last 4 of a gate row) may be NaN = unknown
+            finite = isfinite(sum(row[:8] if role == "gate" else row)) or all(
+                map(isfinite, row[:8] if role == "gate" else row)
+            )
+        except malformed as exc:
+            return None, None, f"malformed message ({exc})"
+        if not finite:
+            return None, None, "non-finite values"
+        return [row], frame, None
+
+    def time_error(acc, times: np.ndarray, role: str):
+        """Index of the first message of ``times`` (after the topic's last) out of order, or -1."""
+        before = acc.last_time is not None
+        d = np.diff(np.concatenate([[acc.last_time], times]) if before else times)
+        bad = (d < 0) if role in ("gate", "truth") else (d <= 0)
+        if not bad.any():
+            return -1
+        return int(np.argmax(bad)) + (0 if before else 1)  # d[j] compares message j (+1)
+
+    def raise_time_error(acc, i: int, times: np.ndarray) -> None:
+        previous = int(times[i - 1]) if i > 0 else acc.last_time
+        raise LogError(
+            f"time does not increase on {acc.topic}: message {acc.count + i} at "
+            f"{_fmt_ns(int(times[i]))} follows message {acc.count + i - 1} at {_fmt_ns(previous)}",
+            path,
+        )
+
+    def columns(batch: _Columns) -> bool:
+        """Read a batch of messages channel by channel; False: read it message by message."""
+        chan = batch.channel
+        ids, first = np.unique(chan, return_index=True)
+        plan, errors, topics_of = [], [], set()
+        for k in np.argsort(first).tolist():  # channels in the order of their first message
+            cid = int(ids[k])
+            r = routes.get(cid)
+            if r is None:
+                try:
+                    r = routes[cid] = route(cid)
+                except LogError as exc:
+                    errors.append((int(first[k]), exc))
+                    continue
+            if r[0].topic in topics_of:
+                return False  # two channels on one topic: time order is per topic
+            topics_of.add(r[0].topic)
+            sel = np.flatnonzero(chan == cid) if len(ids) > 1 else np.arange(len(chan))
+            plan.append((r, sel))
+        for r, sel in plan:
+            acc, role = r[0], r[1]
+            if role is not None:
+                i = time_error(acc, batch.log_time[sel], role)
+                if i >= 0:
+                    errors.append((int(sel[i]), (acc, i, batch.log_time[sel])))
+        if errors:
+            _, err = min(errors, key=lambda e: e[0])
+            if isinstance(err, LogError):
+                raise err
+            raise_time_error(*err)
+        for (acc, role, kind, decode, fast, slow), sel in plan:
+            m = len(sel)
+            acc.count += m
+            if role is None:
+                continue
+            times = batch.log_time[sel]
+            acc.last_time = int(times[-1])
+            starts, ends = batch.start[sel], batch.end[sel]
+            frames = None
+            if kind in ("foxglove.PoseInFrame", "sbc.VelocityCommand", "sbc.GateEstimate"):
+                rows, frames, ok = _json_rows(kind, batch.buf, starts, ends)
+            else:
+                rows, ok = np.zeros((m, _ROW_WIDTH[role])), np.zeros(m, bool)
+            if role == "truth":  # several rows per message: one by one
+                for t, a, b in zip(times.tolist(), starts.tolist(), ends.tolist()):
+                    new, _, why = take(role, kind, decode, fast, slow, batch.data[a:b])
+                    if why is not None:
+                        skip(acc.topic, why)
+                    else:
+                        acc.rows.extend(new)
+                        acc.times.extend([t] * len(new))
+                continue
+            keep = ok.copy()
+            why_of: dict[int, str] = {}
+            frame_of: dict[int, str] = {}
+            data = batch.data
+            for i in np.flatnonzero(~ok).tolist():  # what the kernels left to Python
+                new, frame, why = take(role, kind, decode, fast, slow, data[int(starts[i]):int(ends[i])])
+                if why is not None:
+                    why_of[i] = why
+                else:
+                    rows[i] = new[0]
+                    keep[i] = True
+                    if frame is not None:
+                        frame_of[i] = frame
+            fin = np.isfinite(rows[:, :8] if role == "gate" else rows).all(axis=1)
+            for i in np.flatnonzero(ok & ~fin).tolist():
+                why_of[i] = "non-finite values"
+            if why_of:
+                for i in sorted(why_of):
+                    skip(acc.topic, why_of[i])
+                keep[list(why_of)] = False
+            if frames is not None:
+                names, code = frames
+                used = np.unique(code[keep & ok])
+                acc.frames.update(names[c] for c in used.tolist())
+            acc.frames.update(frame_of.values())
+            acc.flush()
+            acc.blocks.append((times[keep], rows[keep]))
+        return True
+
     for batch in _scan_batches(path, state):
         if state.generation != generation:  # channels (re)defined: look them up again
             routes.clear()
             generation = state.generation
+        if type(batch) is _Columns:
+            if columns(batch):
+                continue
+            batch = batch.tuples()
         for channel_id, log_time, data, _, _ in batch:
             r = routes.get(channel_id)
             if r is None:
@@ -1083,50 +1442,23 @@ def read_log(
                     path,
                 )
             acc.last_time = log_time
-            try:
-                payload = decode(data)
-            except Exception as exc:  # noqa: BLE001 - a broken payload, whatever the decoder says
-                skip(acc.topic, f"malformed message (cannot decode: {exc!r})")
-                continue
-            if fast is None:  # truth: several rows per message
-                try:
-                    new = _truth_rows(kind, payload)
-                except malformed as exc:
-                    skip(acc.topic, f"malformed message ({exc})")
-                    continue
-                if not np.all(np.isfinite(np.asarray(new, dtype=float))):
-                    skip(acc.topic, "non-finite values")
-                    continue
-                acc.rows.extend(new)
-                acc.times.extend([log_time] * len(new))
-                continue
-            try:
-                try:
-                    row, frame = fast(kind, payload)
-                except Exception:  # noqa: BLE001 - the slow path says what is wrong
-                    row, frame = slow(kind, payload)
-                # bounds (the last 4 of a gate row) may be NaN = unknown
-                finite = isfinite(sum(row[:8] if role == "gate" else row)) or all(
-                    map(isfinite, row[:8] if role == "gate" else row)
-                )
-            except malformed as exc:
-                skip(acc.topic, f"malformed message ({exc})")
-                continue
-            if not finite:
-                skip(acc.topic, "non-finite values")
+            new, frame, why = take(role, kind, decode, fast, slow, data)
+            if why is not None:
+                skip(acc.topic, why)
                 continue
             if frame is not None:
                 acc.frames.add(frame)
-            acc.rows.append(row)
-            acc.times.append(log_time)
+            acc.rows.extend(new)
+            acc.times.extend([log_time] * len(new))
 
     counts = {topic: acc.count for topic, acc in per_topic.items()}
-    rows: dict[str, list] = {role: [] for role in roles}
-    times: dict[str, list[int]] = {role: [] for role in roles}
+    rows = {role: np.empty((0, _ROW_WIDTH[role])) for role in roles}
+    times = {role: np.zeros(0, np.int64) for role in roles}
     frames: dict[str, set[str]] = {role: set() for role in roles}
     for acc in per_topic.values():
         if acc.role is not None:
-            rows[acc.role], times[acc.role], frames[acc.role] = acc.rows, acc.times, acc.frames
+            times[acc.role], rows[acc.role] = acc.arrays()
+            frames[acc.role] = acc.frames
 
     present = sorted(counts)
     # a missing topic in a damaged file is most likely the damage: say so
@@ -1140,7 +1472,7 @@ def read_log(
                 f"no {what}: topic {roles[role]} is missing (topics present: {listed}){damage}",
                 path,
             )
-    if not rows["command"]:
+    if not len(rows["command"]):
         raise LogError(
             f"no usable velocity commands on {topics.command} "
             f"({skipped.get(topics.command, 0)} skipped: "
@@ -1157,13 +1489,9 @@ def read_log(
     if strict and problems:
         raise LogError("; ".join(problems), path)
 
-    def arr(role: str, width: int) -> np.ndarray:
-        return np.asarray(rows.get(role) or np.empty((0, width)), dtype=float).reshape(-1, width)
-
-    pose = arr("pose", 7)
-    cmd = arr("command", 3)
-    gate = arr("gate", 12)
-    truth = arr("truth", 8)
+    pose, cmd = rows["pose"], rows["command"]
+    gate = rows.get("gate", np.empty((0, 12)))
+    truth = rows.get("truth", np.empty((0, 8)))
     metadata = state.metadata
     bounds = metadata.get(BOUNDS_METADATA)
     if bounds and len(gate) and np.isnan(gate[:, 8:]).all():
@@ -1225,6 +1553,14 @@ def inspect_log(path: str | Path) -> dict:
     state = _ScanState(path)
     per: dict[int, list[int]] = {}  # channel id -> [count, first, last]
     for batch in _scan_batches(path, state):
+        if type(batch) is _Columns:  # per channel: count, first and last time
+            for cid in np.unique(batch.channel).tolist():
+                t = batch.log_time[batch.channel == cid]
+                entry = per.setdefault(cid, [0, int(t[0]), int(t[0])])
+                entry[0] += len(t)
+                entry[1] = min(entry[1], int(t.min()))
+                entry[2] = max(entry[2], int(t.max()))
+            continue
         for channel_id, log_time, *_ in batch:
             entry = per.get(channel_id)
             if entry is None:
@@ -1379,21 +1715,110 @@ def _column(values, k: int, what: str, dtype=float) -> list:
     return a.tolist()
 
 
-def _texts(values: np.ndarray, render=float.__repr__) -> list[str]:
-    """``[render(v) for v in values]`` for a float column (k,), rendering each run of
-    identical values (same bits) once: logs repeat values a lot (hover, constants, zeros)."""
+class _Texts(NamedTuple):
+    """A column of per-message texts for :func:`_render`: table entries and which one each message uses."""
+
+    text: np.ndarray  # uint8, the entries one after the other
+    offsets: np.ndarray  # (m + 1,) int64
+    index: np.ndarray  # (n,) int64 entry of each message
+
+
+def _int_texts(values) -> _Texts:
+    from ._log_kernels import format_ints
+
+    v = np.ascontiguousarray(values, dtype=np.int64).reshape(-1)
+    text, off = format_ints(v)
+    return _Texts(text, off, np.arange(len(v)))
+
+
+def _table_texts(entries: list[str], index) -> _Texts:
+    """``entries[index[i]]`` per message."""
+    raw = [e.encode() for e in entries]
+    off = np.cumsum([0, *map(len, raw)]).astype(np.int64)
+    return _Texts(np.frombuffer(b"".join(raw) or b"\0", np.uint8), off, np.asarray(index, np.int64))
+
+
+def _float_texts(values, null: bool = False) -> _Texts:
+    """``float.__repr__`` of each value (k,) (``null`` for the non-finite ones if ``null``),
+    each run of identical values (same bits) rendered once."""
+    from ._json_numbers import format_floats
+
     c = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
-    k = len(c)
-    if k > 8:
-        bits = c.view(np.int64)
-        starts = (np.flatnonzero(bits[1:] != bits[:-1]) + 1).tolist()
-        if len(starts) < k // 4:
-            edges = [0, *starts, k]
-            out: list[str] = []
-            for v, a, b in zip(c[edges[:-1]].tolist(), edges[:-1], edges[1:]):
-                out += [render(v)] * (b - a)
-            return out
-    return list(map(render, c.tolist()))
+    if not len(c):
+        return _Texts(np.zeros(1, np.uint8), np.zeros(1, np.int64), np.zeros(0, np.int64))
+    bits = c.view(np.int64)
+    new = np.empty(len(c), bool)
+    new[0] = True
+    np.not_equal(bits[1:], bits[:-1], out=new[1:])
+    run = np.cumsum(new) - 1
+    firsts = c[new]
+    finite = np.isfinite(firsts)
+    if finite.all():
+        text, off = format_floats(firsts)
+        return _Texts(text, off, run)
+    if not null:
+        raise ValueError("non-finite value")
+    text, off = format_floats(firsts[finite])
+    text = np.concatenate([text, np.frombuffer(b"null", np.uint8)])
+    off = np.append(off, off[-1] + 4)
+    slot = np.cumsum(finite) - 1  # entry of each finite run
+    slot[~finite] = len(off) - 2  # the null entry
+    return _Texts(text, off, slot[run])
+
+
+def _str_texts(values, render) -> _Texts:
+    """``render(v)`` per value (k,), once per run of identical values."""
+    c = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
+    if not len(c):
+        return _table_texts([], np.zeros(0, np.int64))
+    bits = c.view(np.int64)
+    new = np.empty(len(c), bool)
+    new[0] = True
+    np.not_equal(bits[1:], bits[:-1], out=new[1:])
+    return _table_texts([render(v) for v in c[new].tolist()], np.cumsum(new) - 1)
+
+
+_FIELD = re.compile(r"%([%sdr])")
+
+
+@cache
+def _template_pieces(template: str) -> tuple[np.ndarray, np.ndarray]:
+    """The constant pieces of a %-template (its ``%s``/``%d``/``%r`` fields are the gaps)."""
+    pieces, current, pos = [], [], 0
+    for m in _FIELD.finditer(template):
+        current.append(template[pos : m.start()])
+        if m.group(1) == "%":
+            current.append("%")
+        else:
+            pieces.append("".join(current).encode())
+            current = []
+        pos = m.end()
+    current.append(template[pos:])
+    pieces.append("".join(current).encode())
+    off = np.cumsum([0, *map(len, pieces)]).astype(np.int64)
+    return np.frombuffer(b"".join(pieces), np.uint8), off
+
+
+def _render(template: str, columns: list[_Texts]) -> tuple[np.ndarray, np.ndarray]:
+    """``[(template % row).encode() for row in zip(*texts)]`` as one buffer: (payload bytes,
+    (n + 1,) offsets), the texts of each field given as a :class:`_Texts` column."""
+    from ._log_kernels import fill_templates
+
+    pieces, piece_off = _template_pieces(template)
+    if len(piece_off) - 2 != len(columns):
+        raise ValueError(f"template has {len(piece_off) - 2} fields, {len(columns)} columns given")
+    n = len(columns[0].index)
+    index = np.empty((n, len(columns)), np.int64)
+    texts, offs, text_base, entry_base = [], [], 0, 0
+    for k, c in enumerate(columns):  # one table: the columns' entries one after the other
+        texts.append(c.text[: c.offsets[-1]])
+        offs.append(c.offsets[:-1] + text_base)
+        index[:, k] = c.index + entry_base
+        text_base += int(c.offsets[-1])
+        entry_base += len(c.offsets) - 1
+    table = np.concatenate(texts)
+    table_off = np.concatenate([*offs, [text_base]]).astype(np.int64)
+    return fill_templates(pieces, piece_off, table, table_off, index)
 
 
 def _arrow_geometry(v: np.ndarray, arrow_time_s: float):
@@ -1434,17 +1859,23 @@ def _arrow_scalar(x: float, y: float, z: float, arrow_time_s: float) -> tuple:
     return length, shaft, head, 0.0, -dz / qn, dy / qn, qw / qn
 
 
-def _cdr_renderer(encode, build):
-    """A fast stand-in for ``encode(build(sec, nanosec, x, y, z))``, or None.
+def _payload_block(data: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
+    """Payloads as one buffer and (n + 1,) offsets."""
+    off = np.cumsum([0, *map(len, data)]).astype(np.int64)
+    return np.frombuffer(b"".join(data) or b"\0", np.uint8), off
+
+
+def _cdr_block(encode, build, secs, nsecs, v) -> tuple[np.ndarray, np.ndarray] | None:
+    """``[encode(build(s, ns, x, y, z)) for each row]`` as one buffer and offsets, or None.
 
     ``encode`` is a CDR encoder of a fixed-size layout apart from constant strings (as
     for the commands, whose frame is the same in a batch). Two probe messages find where
-    the five fields land in the encoded bytes; the constant bytes around them are kept
-    and the fields packed in place. The result is checked against ``encode`` on a third
-    message; any doubt (a field pattern found twice, big-endian CDR) returns None, and the
-    caller encodes each message instead.
+    the five fields (int32 sec, uint32 nanosec, three float64) land in the encoded bytes;
+    every message is the first probe's bytes with its fields written in place. The layout
+    is checked against ``encode`` on a third message; any doubt (a field pattern found
+    twice, big-endian CDR) returns None, and the caller encodes each message instead.
     """
-    kinds = "iIddd"
+    kinds = ("<i4", "<u4", "<f8", "<f8", "<f8")
     probe = (0x13572468, 0x0ACE1357, 1234.5678901234567, -9876.543210987654, 3.3333333333333335e-7)
     try:
         data = encode(build(*probe))
@@ -1452,43 +1883,53 @@ def _cdr_renderer(encode, build):
             return None
         offsets = []
         for kind, value in zip(kinds, probe, strict=True):
-            pattern = struct.pack("<" + kind, value)
+            pattern = np.array([value], dtype=kind).tobytes()
             at = data.find(pattern)
             if at < 0 or data.find(pattern, at + 1) >= 0:
                 return None
             offsets.append(at)
-        fields = sorted(zip(offsets, range(5), kinds, strict=True))
-        # constant pieces between runs of adjacent fields, one struct per run
-        pieces, groups, pos = [], [], 0
-        for at, i, kind in fields:
-            size = struct.calcsize(kind)
-            if groups and at == pos and at > 0:
-                groups[-1][0].append(i)
-                groups[-1][1].append(kind)
-            else:
-                if at < pos:
-                    return None  # overlapping
-                pieces.append(data[pos:at])
-                groups.append(([i], [kind]))
-            pos = at + size
-        tail = data[pos:]
-        structs = [(order, struct.Struct("<" + "".join(ks)).pack) for order, ks in groups]
+        spans = sorted((at, at + np.dtype(kind).itemsize) for at, kind in zip(offsets, kinds))
+        if any(a[1] > b[0] for a, b in zip(spans, spans[1:])):
+            return None  # overlapping
 
-        def render(sec: int, nanosec: int, x: float, y: float, z: float) -> bytes:
-            values = (sec, nanosec, x, y, z)
-            out = []
-            for piece, (order, pack) in zip(pieces, structs):
-                out.append(piece)
-                out.append(pack(*[values[i] for i in order]))
-            out.append(tail)
-            return b"".join(out)
+        def fill(columns) -> np.ndarray:
+            out = np.tile(np.frombuffer(data, np.uint8), (len(columns[0]), 1))
+            for at, kind, column in zip(offsets, kinds, columns, strict=True):
+                size = np.dtype(kind).itemsize
+                out[:, at : at + size] = np.asarray(column).astype(kind).view(np.uint8).reshape(-1, size)
+            return out
 
         check = (7, 999_999_999, 0.1, -2.5, 1e300)
-        if render(*check) != encode(build(*check)):
+        if fill([[c] for c in check]).tobytes() != encode(build(*check)):
             return None
-        return render
+        secs, nsecs = np.asarray(secs, np.int64), np.asarray(nsecs, np.int64)
+        if len(secs) and (secs.max() > 2**31 - 1 or secs.min() < -(2**31)):
+            return None  # the encoder says what is wrong
+        out = fill([secs, nsecs, v[:, 0], v[:, 1], v[:, 2]])
+        return out.reshape(-1), np.arange(len(out) + 1, dtype=np.int64) * out.shape[1]
     except Exception:  # noqa: BLE001 - whatever the encoder did: encode each message
         return None
+
+
+_ZSTD = threading.local()  # a compressor per thread: they are not thread-safe
+
+
+def _pack_chunk(data: bytes, compression: str) -> tuple[bytes, int]:
+    """(compressed bytes, CRC-32) of a chunk's records; zstd and zlib release the GIL."""
+    if compression == "zstd":
+        zstd = getattr(_ZSTD, "compressor", None)
+        if zstd is None:
+            import zstandard
+
+            zstd = _ZSTD.compressor = zstandard.ZstdCompressor(level=3)  # zstandard.compress()'s
+        packed = zstd.compress(data)
+    elif compression == "lz4":
+        import lz4.frame
+
+        packed = lz4.frame.compress(data)
+    else:
+        packed = data
+    return packed, zlib.crc32(data)
 
 
 class _McapWriter:
@@ -1512,11 +1953,8 @@ class _McapWriter:
         self._stream = stream
         self._chunk_size = chunk_size
         self._compression = compression
-        self._zstd = None
-        if compression == "zstd":
-            import zstandard
-
-            self._zstd = zstandard.ZstdCompressor(level=3)  # what zstandard.compress() uses
+        self._pool = None  # compression threads, started with the first large chunk
+        self._pending: deque = deque()  # closed chunks: (job, (packed, crc) or a future)
         self._records = RecordBuilder()
         self._chunk = bytearray()  # the records of the chunk being built
         self._chunk_messages = 0
@@ -1535,6 +1973,7 @@ class _McapWriter:
 
     def _write(self, record) -> int:
         """Write one record outside chunks; return its length (header included)."""
+        self._drain()
         record.write(self._records)
         data = self._records.end()
         self._stream.write(data)
@@ -1575,6 +2014,7 @@ class _McapWriter:
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         from mcap.records import Metadata, MetadataIndex
 
+        self._drain()
         offset = self._stream.tell()
         self._metadata_count += 1
         length = self._write(Metadata(name=name, metadata=dict(data)))
@@ -1700,33 +2140,99 @@ class _McapWriter:
             index.frombytes(pairs[mine].tobytes())
             counts[channel_id] = counts.get(channel_id, 0) + int(np.count_nonzero(mine))
 
-    def _finish_chunk(self) -> None:
-        from mcap.records import ChunkIndex
+    def add_block(self, records: np.ndarray, offsets: np.ndarray, channel_ids: np.ndarray,
+                  log_times: np.ndarray) -> None:  # fmt: skip
+        """Message records already packed (``records[offsets[i]:offsets[i + 1]]``, uint8, with
+        their channel ``channel_ids[i]`` and ``log_times[i]`` (n,) int64): the same bytes as
+        :meth:`add_message` on each, chunked the same way."""
+        n = len(offsets) - 1
+        if not n:
+            return
+        offsets = np.asarray(offsets, dtype=np.int64)
+        channel_ids = np.asarray(channel_ids, dtype=np.int64)
+        log_times = np.asarray(log_times, dtype=np.int64)
+        single = bool((channel_ids == channel_ids[0]).all())
+        s = 0
+        while s < n:
+            base = len(self._chunk)
+            # mcap closes a chunk right after the message that takes it past chunk_size
+            limit = self._chunk_size - base + int(offsets[s])
+            e = min(int(np.searchsorted(offsets[s + 1 :], limit, side="right")) + s + 1, n)
+            self._chunk += memoryview(records[offsets[s] : offsets[e]])
+            times = log_times[s:e]
+            lo, hi = int(times.min()), int(times.max())
+            if self._chunk_messages == 0 or lo < self._chunk_start:
+                self._chunk_start = lo
+            if hi > self._chunk_end:
+                self._chunk_end = hi
+            if self._message_count == 0 or lo < self._start_time:
+                self._start_time = lo
+            if hi > self._end_time:
+                self._end_time = hi
+            self._chunk_messages += e - s
+            self._message_count += e - s
+            at = offsets[s:e] - offsets[s] + base
+            if single:
+                cid = int(channel_ids[0])
+                index = self._chunk_index.get(cid)
+                if index is None:
+                    index = self._chunk_index[cid] = array("Q")
+                pairs = np.empty((e - s, 2), dtype=np.uint64)
+                pairs[:, 0], pairs[:, 1] = times, at
+                index.frombytes(pairs.tobytes())
+                counts = self._channel_message_counts
+                counts[cid] = counts.get(cid, 0) + (e - s)
+            else:
+                self._index_by_channel(channel_ids[s:e], times, at)
+            if int(offsets[e]) > limit:
+                self._finish_chunk()
+            s = e
 
+    def _finish_chunk(self) -> None:
+        """Close the chunk being built: compressed (and its CRC taken) in a worker thread,
+        written in order as the workers finish (:meth:`_drain`)."""
         if self._chunk_messages == 0:
             return
         data = bytes(self._chunk)
-        if self._compression == "zstd":
-            packed = self._zstd.compress(data)
-        elif self._compression == "lz4":
-            import lz4.frame
+        job = (data, self._chunk_start, self._chunk_end, self._chunk_index)
+        if self._pool is None and len(data) >= 1 << 16:
+            from concurrent.futures import ThreadPoolExecutor
 
-            packed = lz4.frame.compress(data)
+            self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="mcap-chunk")
+        if self._pool is not None:
+            self._pending.append((job, self._pool.submit(_pack_chunk, data, self._compression)))
         else:
-            packed = data
+            self._pending.append((job, _pack_chunk(data, self._compression)))
+        self._chunk = bytearray()
+        self._chunk_messages = 0
+        self._chunk_start = self._chunk_end = 0
+        self._chunk_index = {}
+        self._drain(wait=len(self._pending) > 8)
+
+    def _drain(self, wait: bool = True) -> None:
+        """Write the closed chunks whose compression is done, in order (all of them: ``wait``)."""
+        pending = self._pending
+        while pending:
+            job, packed = pending[0]
+            if not isinstance(packed, tuple):
+                if not (wait or packed.done()):
+                    return
+                packed = packed.result()
+            pending.popleft()
+            self._write_chunk(*job, *packed)
+            wait = wait and len(pending) > 0
+
+    def _write_chunk(self, data: bytes, chunk_start_time: int, chunk_end_time: int, chunk_index: dict,
+                     packed: bytes, crc: int) -> None:  # fmt: skip
+        from mcap.records import ChunkIndex
+
         name = self._compression.encode()
         stream = self._stream
         chunk_start = stream.tell()
         length = 8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(packed)
         stream.write(
             _CHUNK_HEAD.pack(
-                _OP_CHUNK,
-                length,
-                self._chunk_start,
-                self._chunk_end,
-                len(data),
-                zlib.crc32(data),
-                len(name),
+                _OP_CHUNK, length, chunk_start_time, chunk_end_time, len(data), crc, len(name)
             )
             + name
             + struct.pack("<Q", len(packed))
@@ -1734,7 +2240,7 @@ class _McapWriter:
         stream.write(packed)
         index_start = stream.tell()
         offsets, pieces, size = {}, [], 0
-        for channel_id, entries in self._chunk_index.items():
+        for channel_id, entries in chunk_index.items():
             if sys.byteorder != "little":
                 entries.byteswap()
             body = entries.tobytes()
@@ -1745,8 +2251,8 @@ class _McapWriter:
         stream.write(b"".join(pieces))
         self._chunk_indexes.append(
             ChunkIndex(
-                message_start_time=self._chunk_start,
-                message_end_time=self._chunk_end,
+                message_start_time=chunk_start_time,
+                message_end_time=chunk_end_time,
                 chunk_start_offset=chunk_start,
                 chunk_length=9 + length,
                 message_index_offsets=offsets,
@@ -1756,10 +2262,6 @@ class _McapWriter:
                 uncompressed_size=len(data),
             )
         )
-        self._chunk = bytearray()
-        self._chunk_messages = 0
-        self._chunk_start = self._chunk_end = 0
-        self._chunk_index = {}
 
     def finish(self) -> None:
         """The last chunk, the data end, the summary and the footer (the stream stays open)."""
@@ -1768,6 +2270,10 @@ class _McapWriter:
         from mcap.records import DataEnd, Footer, Statistics, SummaryOffset
 
         self._finish_chunk()
+        self._drain()
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
         self._write(DataEnd(0))
         summary_start = self._stream.tell()
         summary = RecordBuilder()
@@ -2075,6 +2581,8 @@ class LogWriter:
         out_of: dict[int, int | None] = {}  # input channel id -> output one (None: not copied)
         n = 0
         for batch in _scan_batches(path, state):
+            if type(batch) is _Columns:
+                batch = batch.tuples()
             cids = [out_of.get(m[0], -1) for m in batch]
             if -1 in cids or None in cids:
                 # new channels are registered at their first message; others are left out
@@ -2260,12 +2768,9 @@ class LogWriter:
             if not np.isfinite(v).all():
                 why = _json_number_error(v)
                 raise LogError(f"cannot write a non-finite value on {topic}: {why}", self.path)
-            template, fr = _CMD_JSON, json.dumps(frame)
-            data = [
-                (template % (s, ns, fr, x, y, z)).encode()
-                for s, ns, (x, y, z) in zip(secs, nsecs, v.tolist())
-            ]
-            self._add_batch(channel_id, channel_id, times, data)
+            columns = [_int_texts(secs), _int_texts(nsecs), _table_texts([json.dumps(frame)], np.zeros(k, np.int64))]  # fmt: skip
+            columns += [_float_texts(v[:, j]) for j in range(3)]
+            self._add_payloads(channel_id, channel_id, times, *_render(_CMD_JSON, columns))
             return
         if self._ros is None:
             raise LogError(
@@ -2293,11 +2798,11 @@ class LogWriter:
             def build(s, ns, x, y, z):
                 return _odometry(s * _NS + ns, "world", frame, pose, (x, y, z))
 
-        render = _cdr_renderer(encoder, build) if k > 8 else None
-        if render is None:
-            render = lambda *fields: encoder(build(*fields))  # noqa: E731
-        data = [render(s, ns, x, y, z) for s, ns, (x, y, z) in zip(secs, nsecs, v.tolist())]
-        self._add_batch(channel_id, topic, times, data)
+        block = _cdr_block(encoder, build, secs, nsecs, v) if k > 8 else None
+        if block is None:
+            data = [encoder(build(s, ns, x, y, z)) for s, ns, (x, y, z) in zip(secs, nsecs, v.tolist())]
+            block = _payload_block(data)
+        self._add_payloads(channel_id, topic, times, *block)
 
     def _command_kind(self, frame: str, like: ChannelInfo | None) -> tuple[str, str, str | None]:
         """(canonical type, type name to write, ROS 2 message definition or None)."""
@@ -2501,37 +3006,28 @@ class LogWriter:
         self._require_open()
         times, secs, nsecs = _stamps(times_ns)
         k = len(times)
-        nums = []
+        columns = [_int_texts(secs), _int_texts(nsecs), _int_texts(_column(gate_id, k, "gate_id", dtype=np.int64))]  # fmt: skip
         for name, values in (("d_m", d_m), ("h", h), ("margin", margin)):
             column = np.asarray(values, dtype=float)
             column = np.full(k, float(column)) if column.ndim == 0 else column.reshape(-1)
             if len(column) != k:
                 raise InputError(f"{name} has {len(column)} values for {k} messages")
-            texts = _texts(column)
-            for i in np.flatnonzero(~np.isfinite(column)).tolist():
-                texts[i] = "null"
-            nums.append(texts)
-        flags = [
-            ["true" if x else "false" for x in _column(values, k, name, dtype=object)]
-            for name, values in (("modified", modified), ("feasible", feasible))
-        ]
+            columns.append(_float_texts(column, null=True))
+        for name, values in (("modified", modified), ("feasible", feasible)):
+            flags = np.asarray(_column(values, k, name, dtype=object), dtype=bool)
+            columns.append(_table_texts(["false", "true"], flags.astype(np.int64)))
         if isinstance(status, str):
-            names = [json.dumps(status)] * k
+            columns.append(_table_texts([json.dumps(status)], np.zeros(k, np.int64)))
         else:
             listed = status.tolist() if isinstance(status, np.ndarray) else status
             texts = [str(s) for s in listed]
             if len(texts) != k:
                 raise InputError(f"status has {len(texts)} values for {k} messages")
-            rendered = {s: json.dumps(s) for s in set(texts)}
-            names = [rendered[s] for s in texts]
-        gates = [int(g) for g in _column(gate_id, k, "gate_id", dtype=object)]
-        template = _DIAG_JSON
-        data = [
-            (template % row).encode()
-            for row in zip(secs, nsecs, gates, *nums, *flags, names)
-        ]
+            names = sorted(set(texts))
+            code = {name: i for i, name in enumerate(names)}
+            columns.append(_table_texts([json.dumps(n) for n in names], [code[t] for t in texts]))
         channel_id = self._json_channel(topic or self.outputs.diagnostics, "sbc.FilterDiagnostics")
-        self._add_batch(channel_id, channel_id, times, data)
+        self._add_payloads(channel_id, channel_id, times, *_render(_DIAG_JSON, columns))
 
     def write_scene_arrows(
         self,
@@ -2616,7 +3112,7 @@ class LogWriter:
             length, shaft, head, quat = _arrow_geometry(_rows(velocity, k, 3, name), arrow_time_s)
             rows.append(np.column_stack([quat, shaft, head]))
             with np.errstate(all="ignore"):
-                speeds.append(_texts(length / arrow_time_s, "{:.3f}".format))
+                speeds.append(_str_texts(length / arrow_time_s, "{:.3f}".format))
         channel_id = self._json_channel(topic, "foxglove.SceneUpdate")
         for values in rows:
             if not np.isfinite(values).all():
@@ -2624,16 +3120,12 @@ class LogWriter:
                 raise LogError(f"cannot write a non-finite value on {topic}: {why}", self.path)
         # one template for the whole message; every number is rendered column by column
         template = self._arrows_template(frame_id)
-        o = [_texts(c) for c in origin.T]
-        a = [_texts(c) for c in rows[1].T]
-        b = [_texts(c) for c in rows[2].T]
-        s = list(map(str, secs))
-        ns = list(map(str, nsecs))
-        data = [
-            (template % row).encode()
-            for row in zip(s, ns, speeds[0], *o, *a, s, ns, speeds[1], *o, *b)
-        ]
-        self._add_batch(channel_id, channel_id, times, data)
+        o = [_float_texts(c) for c in origin.T]
+        a = [_float_texts(c) for c in rows[1].T]
+        b = [_float_texts(c) for c in rows[2].T]
+        st, nst = _int_texts(secs), _int_texts(nsecs)
+        columns = [st, nst, speeds[0], *o, *a, st, nst, speeds[1], *o, *b]
+        self._add_payloads(channel_id, channel_id, times, *_render(template, columns))
 
     # -- low level, batched
     def _json_channel(self, topic: str, schema_name: str) -> int:
@@ -2651,6 +3143,21 @@ class LogWriter:
             channel_id = self._mcap.register_channel(topic, "json", schema_id)
             self._channels[key] = channel_id
         return channel_id
+
+    def _add_payloads(self, channel_id: int, key, times, payload: np.ndarray, offsets: np.ndarray) -> None:
+        """Messages ``payload[offsets[i]:offsets[i + 1]]`` at ``times[i]`` (also the publish time)
+        on ``channel_id``, numbered on in sequence ``key`` (see _count)."""
+        from ._log_kernels import pack_records
+
+        t = np.asarray(times, dtype=np.int64)
+        n = len(t)
+        first = self._sequence.get(key, 0)
+        seq = (np.arange(n, dtype=np.int64) + first) & 0xFFFFFFFF
+        cid = np.full(n, channel_id, np.int64)
+        records, rec = pack_records(payload, np.asarray(offsets, np.int64), cid, seq, t, t)
+        self._mcap.add_block(records, rec, cid, t)
+        self._sequence[key] = first + n
+        self.message_count += n
 
     def _add_batch(self, channel_id: int, key, times: list[int], data: list[bytes]) -> None:
         """Messages on ``channel_id``, numbered on in sequence ``key`` (see _count)."""
