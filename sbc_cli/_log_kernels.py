@@ -8,8 +8,8 @@ against the Python paths, which stay the reference for every unusual input.
 * :func:`scan_records`: the records of a decompressed chunk (framing as MCAP defines it).
 * :func:`json_extract`: the fields named by a small key-path trie from each JSON message,
   validating the whole message against the subset of JSON that needs no Unicode handling.
-* :func:`fill_templates` / :func:`pack_records` / :func:`gather_records`: message records
-  of new payloads and of copied ones, into one buffer.
+* :func:`render_records` / :func:`pack_records` / :func:`gather_records`: message records
+  of templated JSON payloads, of payloads and of copied records, into one buffer.
 """
 
 from __future__ import annotations
@@ -26,12 +26,12 @@ __all__ = [
     "KIND_NUMBER",
     "KIND_OBJECT",
     "KIND_STRING",
-    "fill_templates",
     "gather_records",
     "json_extract",
     "json_numbers",
     "match_strings",
     "pack_records",
+    "render_records",
     "scan_records",
 ]
 
@@ -448,6 +448,14 @@ def _put_head(out, p, length, channel, sequence, log_time, publish_time):
     _put_u64(out, p + 23, publish_time)
 
 
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _copy(out, p, src, a, b):
+    # a byte loop, not a slice assignment: numba makes (and refcounts) a view per slice
+    for k in range(b - a):
+        out[p + k] = src[a + k]
+    return p + b - a
+
+
 @numba.njit(cache=True)
 def pack_records(payload, offsets, channel, sequence, log_time, publish_time):
     """Message records (header + fields + payload) of payloads ``payload[offsets[i]:offsets[i+1]]``.
@@ -465,7 +473,7 @@ def pack_records(payload, offsets, channel, sequence, log_time, publish_time):
         p = rec[i]
         m = offsets[i + 1] - offsets[i]
         _put_head(out, p, 22 + m, channel[i], sequence[i], log_time[i], publish_time[i])
-        out[p + 31 : p + 31 + m] = payload[offsets[i] : offsets[i + 1]]
+        _copy(out, p + 31, payload, offsets[i], offsets[i + 1])
     return out, rec
 
 
@@ -481,44 +489,48 @@ def gather_records(src, rec_start, rec_len, channel):
     out = np.empty(rec[n], np.uint8)
     for i in range(n):
         p = rec[i]
-        out[p : p + rec_len[i]] = src[rec_start[i] : rec_start[i] + rec_len[i]]
+        a = rec_start[i]
+        m = rec_len[i]
+        if m > 256:  # long: memcpy pays for the view
+            out[p : p + m] = src[a : a + m]
+        else:
+            _copy(out, p, src, a, a + m)
         out[p + 9] = np.uint8(channel[i] & 0xFF)
         out[p + 10] = np.uint8((channel[i] >> 8) & 0xFF)
     return out, rec
 
 
 @numba.njit(cache=True)
-def fill_templates(pieces, piece_off, table, table_off, index):
-    """JSON payloads made of constant pieces and per-message texts.
+def render_records(pieces, piece_off, table, table_off, index, channel, sequence, log_time, publish_time):
+    """Message records of JSON payloads made of constant pieces and per-message texts.
 
-    Message ``i`` is ``piece[0] text[i, 0] piece[1] text[i, 1] ... piece[S]``, where
-    ``piece[s] = pieces[piece_off[s]:piece_off[s + 1]]`` and ``text[i, s]`` is the entry
-    ``index[i, s]`` of the text table (``table[table_off[j]:table_off[j + 1]]``). Returns
-    the payload bytes (uint8) and the (n + 1,) payload offsets.
+    Message ``i``'s payload is ``piece[0] text[0, i] piece[1] text[1, i] ... piece[S]``,
+    where ``piece[s] = pieces[piece_off[s]:piece_off[s + 1]]`` and ``text[s, i]`` is the
+    entry ``index[s, i]`` (``index`` (S, n)) of the text table (``table[table_off[j]:table_off[j + 1]]``); its
+    record header has ``channel[i]``, ``sequence[i]``, ``log_time[i]``, ``publish_time[i]``.
+    Returns the record bytes (uint8) and the (n + 1,) record offsets.
     """
-    n, S = index.shape
-    off = np.empty(n + 1, np.int64)
-    off[0] = 0
+    S, n = index.shape
+    rec = np.empty(n + 1, np.int64)
+    rec[0] = 0
     const = piece_off[S + 1] - piece_off[0]
     for i in range(n):
         m = const
         for s in range(S):
-            j = index[i, s]
+            j = index[s, i]
             m += table_off[j + 1] - table_off[j]
-        off[i + 1] = off[i] + m
-    out = np.empty(off[n], np.uint8)
+        rec[i + 1] = rec[i] + 31 + m
+    out = np.empty(rec[n], np.uint8)
     for i in range(n):
-        p = off[i]
+        p = rec[i]
+        _put_head(out, p, rec[i + 1] - p - 9, channel[i], sequence[i], log_time[i], publish_time[i])
+        p += 31
         for s in range(S + 1):
-            a, b = piece_off[s], piece_off[s + 1]
-            out[p : p + b - a] = pieces[a:b]
-            p += b - a
+            p = _copy(out, p, pieces, piece_off[s], piece_off[s + 1])
             if s < S:
-                j = index[i, s]
-                a, b = table_off[j], table_off[j + 1]
-                out[p : p + b - a] = table[a:b]
-                p += b - a
-    return out, off
+                j = index[s, i]
+                p = _copy(out, p, table, table_off[j], table_off[j + 1])
+    return out, rec
 
 
 @numba.njit(cache=True)

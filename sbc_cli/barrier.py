@@ -335,18 +335,21 @@ class SafetyFilter:
             act = np.ones((N, G), dtype=bool)
         d, grad, coll, inmap = self._sample(x, gate_poses, act)
         rowok = act & ~coll
-        A, b = sbc_rows(np.where(rowok, d, 0.0), grad, cfg)
-        A[~rowok] = 0.0  # void rows (0 >= 0) for gates not in view or in collision
-        b[~rowok] = 0.0
-        # The solver's cost grows with the rows per state: pass only as many columns as
-        # the busiest state has live rows (live rows first, void rows dropped).
+        # The cost grows with the rows per state: build and solve only as many rows as the
+        # busiest state has live ones (live rows first, then void rows 0 >= 0).
         m_live = int(rowok.sum(axis=1).max()) if G else 0
-        if m_live < G:
+        if m_live == 1:
+            order = np.argmax(rowok, axis=1)[:, None]
+        elif m_live < G:
             order = np.argsort(~rowok, axis=1, kind="stable")[:, :m_live]
-            u, qst = solve_sbc_qp(np.take_along_axis(A, order[..., None], axis=1), np.take_along_axis(b, order, axis=1),
-                                  u0, cfg.alpha_mps)  # fmt: skip
         else:
-            u, qst = solve_sbc_qp(A, b, u0, cfg.alpha_mps)
+            order = np.broadcast_to(np.arange(G), (N, G))
+        live = np.take_along_axis(rowok, order, axis=1)
+        A, b = sbc_rows(np.where(live, np.take_along_axis(d, order, axis=1), 0.0),
+                        np.take_along_axis(grad, order[..., None], axis=1), cfg)  # fmt: skip
+        A[~live] = 0.0  # void rows for gates not in view or in collision
+        b[~live] = 0.0
+        u, qst = solve_sbc_qp(A, b, u0, cfg.alpha_mps)
         status = qst.astype(np.int8)
         incoll = coll.any(axis=1)
         if incoll.any():
@@ -354,7 +357,7 @@ class SafetyFilter:
             u[incoll] = max_margin(ga, np.zeros(ga.shape[:2]), cfg.alpha_mps)
             status[incoll] = FilterStatus.COLLISION
         slack = np.einsum("ngk,nk->ng", A, u) - b
-        margin = np.where(rowok, slack, np.inf).min(axis=1) if G else np.full(N, np.inf)
+        margin = np.where(live, slack, np.inf).min(axis=1) if m_live else np.full(N, np.inf)
         margin[incoll] = -np.inf
         R = cfg.radius_m
         h = np.where(coll, -np.inf, d * d - R * R)

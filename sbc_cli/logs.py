@@ -1681,19 +1681,21 @@ def _json_number_error(values: np.ndarray) -> str:
     return "non-finite value"  # pragma: no cover
 
 
-def _stamps(times_ns) -> tuple[list[int], list[int], list[int]]:
-    """(times, seconds, nanoseconds) of ``times_ns`` (k,) as lists of Python ints."""
+def _stamps(times_ns) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(times, seconds, nanoseconds) (k,) int64 of ``times_ns`` (k,) integer nanoseconds."""
     t = np.asarray(times_ns).reshape(-1)
-    if t.dtype.kind == "i" and t.dtype.itemsize <= 8:
-        t = t.astype(np.int64, copy=False)
-        if len(t) and t.min() < 0:
-            raise LogError(f"negative timestamp {int(t[t < 0][0])} ns")
-        return t.tolist(), (t // _NS).tolist(), (t % _NS).tolist()
-    times = [int(v) for v in t.tolist()]
-    for v in times:
-        if v < 0:
-            raise LogError(f"negative timestamp {v} ns")
-    return times, [v // _NS for v in times], [v % _NS for v in times]
+    if not (t.dtype.kind == "i" and t.dtype.itemsize <= 8):
+        times = [int(v) for v in t.tolist()]
+        for v in times:
+            if v < 0:
+                raise LogError(f"negative timestamp {v} ns")
+            if v >= 1 << 63:
+                raise LogError(f"timestamp {v} ns is out of range")
+        t = np.asarray(times, dtype=np.int64)
+    t = t.astype(np.int64, copy=False)
+    if len(t) and t.min() < 0:
+        raise LogError(f"negative timestamp {int(t[t < 0][0])} ns")
+    return t, t // _NS, t % _NS
 
 
 def _rows(values, k: int, width: int, what: str) -> np.ndarray:
@@ -1799,26 +1801,26 @@ def _template_pieces(template: str) -> tuple[np.ndarray, np.ndarray]:
     return np.frombuffer(b"".join(pieces), np.uint8), off
 
 
-def _render(template: str, columns: list[_Texts]) -> tuple[np.ndarray, np.ndarray]:
-    """``[(template % row).encode() for row in zip(*texts)]`` as one buffer: (payload bytes,
-    (n + 1,) offsets), the texts of each field given as a :class:`_Texts` column."""
-    from ._log_kernels import fill_templates
-
+def _render(template: str, columns: list[_Texts]) -> tuple:
+    """The payloads ``[(template % row).encode() for row in zip(*texts)]``, the texts of each
+    field given as a :class:`_Texts` column, as the first five arguments of
+    :func:`sbc_cli._log_kernels.render_records` (pieces, their offsets, one text table,
+    its offsets, (S, n) entries)."""
     pieces, piece_off = _template_pieces(template)
     if len(piece_off) - 2 != len(columns):
         raise ValueError(f"template has {len(piece_off) - 2} fields, {len(columns)} columns given")
     n = len(columns[0].index)
-    index = np.empty((n, len(columns)), np.int64)
+    index = np.empty((len(columns), n), np.int64)  # (S, n): each column written in one sweep
     texts, offs, text_base, entry_base = [], [], 0, 0
     for k, c in enumerate(columns):  # one table: the columns' entries one after the other
         texts.append(c.text[: c.offsets[-1]])
         offs.append(c.offsets[:-1] + text_base)
-        index[:, k] = c.index + entry_base
+        np.add(c.index, entry_base, out=index[k])
         text_base += int(c.offsets[-1])
         entry_base += len(c.offsets) - 1
     table = np.concatenate(texts)
     table_off = np.concatenate([*offs, [text_base]]).astype(np.int64)
-    return fill_templates(pieces, piece_off, table, table_off, index)
+    return pieces, piece_off, table, table_off, index
 
 
 def _arrow_geometry(v: np.ndarray, arrow_time_s: float):
@@ -1968,7 +1970,8 @@ class _McapWriter:
         self._chunk_indexes: list = []
         self._metadata_indexes: list = []
         self._metadata_count = 0
-        stream.write(_MAGIC)
+        self._offset = stream.tell()
+        self._put(_MAGIC)
         self._write(Header(profile, library))
 
     def _write(self, record) -> int:
@@ -1976,8 +1979,13 @@ class _McapWriter:
         self._drain()
         record.write(self._records)
         data = self._records.end()
-        self._stream.write(data)
+        self._put(data)
         return len(data)
+
+    def _put(self, data) -> None:
+        # the offset is counted, not asked for: BufferedWriter.tell() flushes
+        self._stream.write(data)
+        self._offset += len(data)
 
     def _to_chunk(self, record) -> None:
         record.write(self._records)
@@ -2015,7 +2023,7 @@ class _McapWriter:
         from mcap.records import Metadata, MetadataIndex
 
         self._drain()
-        offset = self._stream.tell()
+        offset = self._offset
         self._metadata_count += 1
         length = self._write(Metadata(name=name, metadata=dict(data)))
         self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
@@ -2227,18 +2235,17 @@ class _McapWriter:
         from mcap.records import ChunkIndex
 
         name = self._compression.encode()
-        stream = self._stream
-        chunk_start = stream.tell()
+        chunk_start = self._offset
         length = 8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(packed)
-        stream.write(
+        self._put(
             _CHUNK_HEAD.pack(
                 _OP_CHUNK, length, chunk_start_time, chunk_end_time, len(data), crc, len(name)
             )
             + name
             + struct.pack("<Q", len(packed))
         )
-        stream.write(packed)
-        index_start = stream.tell()
+        self._put(packed)
+        index_start = self._offset
         offsets, pieces, size = {}, [], 0
         for channel_id, entries in chunk_index.items():
             if sys.byteorder != "little":
@@ -2248,7 +2255,7 @@ class _McapWriter:
             pieces.append(_INDEX_HEAD.pack(0x07, 6 + len(body), channel_id, len(body)))
             pieces.append(body)
             size += 15 + len(body)
-        stream.write(b"".join(pieces))
+        self._put(b"".join(pieces))
         self._chunk_indexes.append(
             ChunkIndex(
                 message_start_time=chunk_start_time,
@@ -2275,7 +2282,7 @@ class _McapWriter:
             self._pool.shutdown()
             self._pool = None
         self._write(DataEnd(0))
-        summary_start = self._stream.tell()
+        summary_start = self._offset
         summary = RecordBuilder()
         offsets = []
 
@@ -2319,7 +2326,7 @@ class _McapWriter:
             ),  # fmt: skip
             zlib.crc32(data),
         )
-        self._stream.write(data)
+        self._put(data)
         self._write(
             Footer(
                 summary_start=0 if not data else summary_start,
@@ -2327,7 +2334,7 @@ class _McapWriter:
                 summary_crc=summary_crc,
             )
         )
-        self._stream.write(_MAGIC)
+        self._put(_MAGIC)
 
 
 class LogWriter:
@@ -2582,7 +2589,8 @@ class LogWriter:
         n = 0
         for batch in _scan_batches(path, state):
             if type(batch) is _Columns:
-                batch = batch.tuples()
+                n += self._copy_columns(batch, out_of, state, wanted)
+                continue
             cids = [out_of.get(m[0], -1) for m in batch]
             if -1 in cids or None in cids:
                 # new channels are registered at their first message; others are left out
@@ -2604,6 +2612,43 @@ class LogWriter:
             else:
                 n += self._copy_rows(batch, cids, None)
         _report(state.warnings(), strict, path, report)
+        return n
+
+    def _copy_columns(self, batch: _Columns, out_of: dict, state: _ScanState, wanted) -> int:
+        """copy_log's loop for a batch of scanned messages: record bytes copied as they are,
+        with the channel id of the output; new channels registered at their first message."""
+        from ._log_kernels import gather_records
+
+        ids, first = np.unique(batch.channel, return_index=True)
+        cuts = [0]
+        for k in np.argsort(first).tolist():
+            cid = int(ids[k])
+            if cid not in out_of:
+                cuts.append(int(first[k]))
+        cuts.append(len(batch))
+        n = 0
+        for a, b in zip(cuts[:-1], cuts[1:]):
+            cid = int(batch.channel[a])
+            if cid not in out_of:  # the first message of a channel: register it before it
+                info = _channel_info(state, cid)
+                out_of[cid] = (
+                    None if wanted is not None and info.topic not in wanted else self._copy_channel(info)
+                )
+            part = batch.take(slice(a, b))
+            keys = np.unique(part.channel)  # sorted: look the output ids up by bisection
+            vals = np.array([-1 if out_of[c] is None else out_of[c] for c in keys.tolist()], np.int64)
+            out = vals[np.searchsorted(keys, part.channel)]
+            keep = out >= 0
+            if not keep.all():
+                part, out = part.take(keep), out[keep]
+            if not len(part):
+                continue
+            records, rec = gather_records(part.buf, part.rec_start, part.rec_len, out)
+            self._mcap.add_block(records, rec, out, part.log_time)
+            for channel_id, count in zip(*np.unique(out, return_counts=True)):
+                self._sequence[int(channel_id)] = self._sequence.get(int(channel_id), 0) + int(count)
+            self.message_count += len(part)
+            n += len(part)
         return n
 
     def _copy_rows(self, rows: list, cids: list, skip: list[int] | None) -> int:
@@ -2770,7 +2815,7 @@ class LogWriter:
                 raise LogError(f"cannot write a non-finite value on {topic}: {why}", self.path)
             columns = [_int_texts(secs), _int_texts(nsecs), _table_texts([json.dumps(frame)], np.zeros(k, np.int64))]  # fmt: skip
             columns += [_float_texts(v[:, j]) for j in range(3)]
-            self._add_payloads(channel_id, channel_id, times, *_render(_CMD_JSON, columns))
+            self._add_rendered(channel_id, channel_id, times, _CMD_JSON, columns)
             return
         if self._ros is None:
             raise LogError(
@@ -2800,7 +2845,7 @@ class LogWriter:
 
         block = _cdr_block(encoder, build, secs, nsecs, v) if k > 8 else None
         if block is None:
-            data = [encoder(build(s, ns, x, y, z)) for s, ns, (x, y, z) in zip(secs, nsecs, v.tolist())]
+            data = [encoder(build(s, ns, x, y, z)) for s, ns, (x, y, z) in zip(secs.tolist(), nsecs.tolist(), v.tolist())]
             block = _payload_block(data)
         self._add_payloads(channel_id, topic, times, *block)
 
@@ -3027,7 +3072,7 @@ class LogWriter:
             code = {name: i for i, name in enumerate(names)}
             columns.append(_table_texts([json.dumps(n) for n in names], [code[t] for t in texts]))
         channel_id = self._json_channel(topic or self.outputs.diagnostics, "sbc.FilterDiagnostics")
-        self._add_payloads(channel_id, channel_id, times, *_render(_DIAG_JSON, columns))
+        self._add_rendered(channel_id, channel_id, times, _DIAG_JSON, columns)
 
     def write_scene_arrows(
         self,
@@ -3125,7 +3170,7 @@ class LogWriter:
         b = [_float_texts(c) for c in rows[2].T]
         st, nst = _int_texts(secs), _int_texts(nsecs)
         columns = [st, nst, speeds[0], *o, *a, st, nst, speeds[1], *o, *b]
-        self._add_payloads(channel_id, channel_id, times, *_render(template, columns))
+        self._add_rendered(channel_id, channel_id, times, template, columns)
 
     # -- low level, batched
     def _json_channel(self, topic: str, schema_name: str) -> int:
@@ -3149,15 +3194,33 @@ class LogWriter:
         on ``channel_id``, numbered on in sequence ``key`` (see _count)."""
         from ._log_kernels import pack_records
 
+        head = self._headers(channel_id, key, times)
+        self._add_records(pack_records(payload, np.asarray(offsets, np.int64), *head), head)
+
+    def _add_rendered(self, channel_id: int, key, times, template: str, columns: list[_Texts]) -> None:
+        """:meth:`_add_payloads` of the JSON payloads ``template`` % the texts ``columns``."""
+        from ._log_kernels import render_records
+
+        head = self._headers(channel_id, key, times)
+        pieces, piece_off, table, table_off, index = _render(template, columns)
+        step = 8192  # slices that stay in cache, and whose chunks compress while the next renders
+        for a in range(0, index.shape[1], step):
+            part = tuple(h[a : a + step] for h in head)
+            self._add_records(render_records(pieces, piece_off, table, table_off, index[:, a : a + step], *part), part)  # fmt: skip
+
+    def _headers(self, channel_id: int, key, times) -> tuple:
+        """(channel, sequence, log time, publish time) (n,) int64 of n new messages; the
+        sequence numbers are taken (see _count)."""
         t = np.asarray(times, dtype=np.int64)
         n = len(t)
         first = self._sequence.get(key, 0)
-        seq = (np.arange(n, dtype=np.int64) + first) & 0xFFFFFFFF
-        cid = np.full(n, channel_id, np.int64)
-        records, rec = pack_records(payload, np.asarray(offsets, np.int64), cid, seq, t, t)
-        self._mcap.add_block(records, rec, cid, t)
         self._sequence[key] = first + n
         self.message_count += n
+        seq = (np.arange(n, dtype=np.int64) + first) & 0xFFFFFFFF  # uint32 in the record
+        return np.full(n, channel_id, np.int64), seq, t, t
+
+    def _add_records(self, records: tuple, head: tuple) -> None:
+        self._mcap.add_block(*records, head[0], head[2])
 
     def _add_batch(self, channel_id: int, key, times: list[int], data: list[bytes]) -> None:
         """Messages on ``channel_id``, numbered on in sequence ``key`` (see _count)."""

@@ -55,7 +55,11 @@ def rotation_from_quaternion(quaternion_wxyz) -> np.ndarray:
     InputError
         If a quaternion is zero (|q| < 1e-12), NaN or infinite.
     """
-    q = _normalised_quaternion(quaternion_wxyz)
+    return _rotation_of_unit(_normalised_quaternion(quaternion_wxyz))
+
+
+def _rotation_of_unit(q: np.ndarray) -> np.ndarray:
+    """R(q) (..., 3, 3) of unit quaternions q (..., 4), (w, x, y, z)."""
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     R = np.empty(q.shape[:-1] + (3, 3))
     R[..., 0, 0] = 1 - 2 * (y * y + z * z)
@@ -99,7 +103,7 @@ class GatePose:
         q.setflags(write=False)
         object.__setattr__(self, "position_m", t)
         object.__setattr__(self, "quaternion_wxyz", q)
-        object.__setattr__(self, "_R", rotation_from_quaternion(q))
+        object.__setattr__(self, "_R_cache", None)  # R(q), computed when first needed
 
     @classmethod
     def from_yaw(cls, position_m, yaw_rad) -> GatePose:
@@ -117,11 +121,18 @@ class GatePose:
         return cls(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
 
     @property
+    def _R(self) -> np.ndarray:
+        R = self._R_cache
+        if R is None:
+            R = _rotation_of_unit(self.quaternion_wxyz)
+            R.setflags(write=False)
+            object.__setattr__(self, "_R_cache", R)
+        return R
+
+    @property
     def rotation(self) -> np.ndarray:
         """R (..., 3, 3), gate -> world (read-only)."""
-        R = self._R.view()
-        R.setflags(write=False)
-        return R
+        return self._R.view()
 
     @property
     def batch_shape(self) -> tuple[int, ...]:

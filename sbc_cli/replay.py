@@ -88,8 +88,8 @@ class Aligned:
     quat_wxyz: np.ndarray  # (k, 4) body -> world
     u_nominal_world: np.ndarray  # (k, 3)
     gate_ids: np.ndarray  # (G,)
-    gate_position_m: np.ndarray  # (k, G, 3) world
-    gate_quat_wxyz: np.ndarray  # (k, G, 4) world
+    gate_position_m: np.ndarray  # (k, G, 3) world (zero where the gate is not active)
+    gate_quat_wxyz: np.ndarray  # (k, G, 4) world (identity where the gate is not active)
     gate_active: np.ndarray  # (k, G) bool
     stale_steps: int
     cmd_index: np.ndarray  # (k,) index into the log's commands
@@ -126,12 +126,14 @@ def align(flight, max_age_s: float = 0.25) -> Aligned:
     for j, gid in enumerate(ids):  # loop over gates, never over steps
         sel = np.flatnonzero(flight.gate_id == gid)
         gi, gf = _latest(flight.gate_time_ns[sel], t, age)
-        pos = flight.gate_position_m[sel][gi]
-        quat = _quat_wxyz(flight.gate_quat_xyzw[sel][gi])
+        live = np.flatnonzero(gf)  # only the steps where the gate is in view: usually few gates are
+        est = sel[gi[live]]
+        pos = flight.gate_position_m[est]
+        quat = _quat_wxyz(flight.gate_quat_xyzw[est])
         if flight.gate_frame == "drone":
-            pos = x + np.einsum("kij,kj->ki", R, pos)
-            quat = _quat_mul(q, quat)
-        gp[:, j], gq[:, j], active[:, j] = pos, quat, gf
+            pos = x[live] + np.einsum("kij,kj->ki", R[live], pos)
+            quat = _quat_mul(q[live], quat)
+        gp[live, j], gq[live, j], active[:, j] = pos, quat, gf
     return Aligned(t, x, q, u, ids, gp, gq, active, int(len(tc) - len(keep)), keep)
 
 
@@ -224,11 +226,14 @@ def _binding_rows(r, active: np.ndarray, config) -> np.ndarray:
     """(k, G) bool: the gate's certificate is tight at the safe command, or the gate is in collision."""
     from .barrier import sbc_rows
 
-    d = np.where(active & (r.d >= 0), r.d, 0.0)
-    A, b = sbc_rows(d, r.grad, config)
-    slack = np.einsum("kgi,ki->kg", A, r.u) - b
-    tol = 1e-7 * (1.0 + np.abs(b))
-    return active & ((slack <= tol) | (r.d < 0))
+    out = np.zeros(active.shape, dtype=bool)
+    step, gate = np.nonzero(active)  # the rows of gates in view only
+    d = r.d[step, gate]
+    A, b = sbc_rows(np.where(d >= 0, d, 0.0)[:, None], r.grad[step, gate][:, None], config)
+    slack = np.einsum("ni,ni->n", A[:, 0], r.u[step]) - b[:, 0]
+    tol = 1e-7 * (1.0 + np.abs(b[:, 0]))
+    out[step, gate] = (slack <= tol) | (d < 0)
+    return out
 
 
 def _closed_loop(filt, al: Aligned) -> np.ndarray:
@@ -366,7 +371,8 @@ def write_output(out, log_path, flight, al: Aligned, r, d_min, h_min, force: boo
         u_out = np.einsum("kji,kj->ki", rotation_from_quaternion(al.quat_wxyz), r.u)
     names = {int(s): s.name for s in FilterStatus}
     G = len(al.gate_ids)
-    with LogWriter(out, flight.encoding, force=force) as w:
+    # 1 MiB chunks, mcap's default: a replayed log is large, and each chunk costs some Python
+    with LogWriter(out, flight.encoding, force=force, chunk_size=1 << 20) as w:
         for name, data in flight.metadata.items():
             w.add_metadata(name, data)
         # read_log already reported what could not be read (flight.warnings)
