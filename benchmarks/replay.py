@@ -37,8 +37,7 @@ sys.path.insert(0, str(ROOT))
 from sbc_cli.barrier import FilterConfig, SafetyFilter  # noqa: E402
 from sbc_cli.distance_map import DistanceMap  # noqa: E402
 from sbc_cli.logs import LogWriter, read_log  # noqa: E402
-from sbc_cli.pose import GatePose  # noqa: E402
-from sbc_cli.replay import align, replay_log, step_minima, write_output  # noqa: E402
+from sbc_cli.replay import active_poses, align, replay_log, step_minima, write_output  # noqa: E402
 
 T0 = 1_700_000_000 * 10**9
 DT_NS = 50_000_000
@@ -111,8 +110,8 @@ def main(argv=None) -> int:
     t_align = time.perf_counter() - t
     dmap = DistanceMap.load(map_path)
     filt = SafetyFilter(dmap, FilterConfig())
-    poses = [GatePose(al.gate_position_m[:, j], al.gate_quat_wxyz[:, j]) for j in range(len(al.gate_ids))]
     t = time.perf_counter()
+    poses = active_poses(al)
     r = filt.filter(al.position_m, al.u_nominal_world, poses, active=al.gate_active)
     t_filter = time.perf_counter() - t
     t = time.perf_counter()

@@ -20,7 +20,6 @@ import numpy as np
 from ._json_numbers import parse_int, parse_number
 
 __all__ = [
-    "FAIL",
     "KIND_ARRAY",
     "KIND_INT",
     "KIND_NUMBER",
@@ -132,8 +131,10 @@ TOKEN_NUMBER = 1
 TOKEN_INTEGER = 2  # a number without fraction or exponent
 TOKEN_NULL = 4
 
-FAIL = -1
 _MAX_DEPTH = 64
+# Python's json refuses integers longer than sys.get_int_max_str_digits() (4300 by default,
+# 640 at the least): longer ones, even in fields not read, are left to it
+_MAX_INT_DIGITS = 640
 
 # parser states
 _VALUE = 0
@@ -309,7 +310,7 @@ def _parse_message(buf, pos, end, i, span, flags, seen, st_node, st_array, st_co
                 state = _AFTER
             elif c == 45 or (c >= 48 and c <= 57):
                 e, integer = _number_end(buf, pos, end)
-                if e < 0:
+                if e < 0 or (integer and e - pos > _MAX_INT_DIGITS):
                     return False
                 if node >= 0:
                     if not (kind == KIND_NUMBER or (kind == KIND_INT and integer)):

@@ -277,6 +277,8 @@ class SafetyFilter:
                 continue
             if pose.batch_shape == ():
                 sub = pose
+            elif pose.batch_shape == (len(idx),) and len(idx) != N:
+                sub = pose  # given at the active states only
             else:
                 bt = np.broadcast_to(pose.position_m, (N, 3))[idx]
                 bq = np.broadcast_to(pose.quaternion_wxyz, (N, 4))[idx]
@@ -307,7 +309,9 @@ class SafetyFilter:
             Nominal commands, world frame, m/s.
         gate_poses : sequence of GatePose, length G >= 0
             One per gate in view; each single (shape ()) or batched with batch shape (N,)
-            (one estimate per state, e.g. a replayed log).
+            (one estimate per state, e.g. a replayed log) or, with ``active``, batch shape
+            (n_j,): one estimate per state where gate j is active, in state order (what a
+            replay has; it saves building poses nobody looks at).
         active : array_like of bool, shape (N, G), optional
             Which gates are in view at each state (default: all). An inactive gate gives
             no row and no collision at that state (a replayed log whose estimate of that

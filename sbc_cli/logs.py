@@ -1320,6 +1320,8 @@ def read_log(
     def time_error(acc, times: np.ndarray, role: str):
         """Index of the first message of ``times`` (after the topic's last) out of order, or -1."""
         before = acc.last_time is not None
+        if before and acc.last_time > int(times[0]):
+            return 0  # also when the last time is past int64 (read message by message)
         d = np.diff(np.concatenate([[acc.last_time], times]) if before else times)
         bad = (d < 0) if role in ("gate", "truth") else (d <= 0)
         if not bad.any():
@@ -1418,6 +1420,7 @@ def read_log(
     for batch in _scan_batches(path, state):
         if state.generation != generation:  # channels (re)defined: look them up again
             routes.clear()
+            checked.clear()  # an id may now name another topic, with another schema
             generation = state.generation
         if type(batch) is _Columns:
             if columns(batch):
@@ -1530,7 +1533,7 @@ def read_log(
         channels=infos,
         command_channel=command_info,
         message_counts=counts,
-        skipped=skipped,
+        skipped=dict(sorted(skipped.items())),
         metadata=metadata,
         warnings=tuple(problems),
     )

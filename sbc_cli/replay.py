@@ -24,8 +24,8 @@ import numpy as np
 from .errors import InputError, LogError
 
 __all__ = [
-    "BodyShape", "parse_body", "ReplayReport", "align", "step_minima", "write_output", "replay_log", "replay_many",
-    "truth_clearance",
+    "BodyShape", "parse_body", "ReplayReport", "align", "active_poses", "step_minima", "write_output", "replay_log",
+    "replay_many", "truth_clearance",
 ]  # fmt: skip
 
 
@@ -89,7 +89,7 @@ class Aligned:
     u_nominal_world: np.ndarray  # (k, 3)
     gate_ids: np.ndarray  # (G,)
     gate_position_m: np.ndarray  # (k, G, 3) world (zero where the gate is not active)
-    gate_quat_wxyz: np.ndarray  # (k, G, 4) world (identity where the gate is not active)
+    gate_quat_wxyz: np.ndarray  # (k, G, 4) world (zero where the gate is not active)
     gate_active: np.ndarray  # (k, G) bool
     stale_steps: int
     cmd_index: np.ndarray  # (k,) index into the log's commands
@@ -121,7 +121,7 @@ def align(flight, max_age_s: float = 0.25) -> Aligned:
     ids = np.unique(flight.gate_id) if len(flight.gate_id) else np.zeros(0, np.int64)
     k, G = len(t), len(ids)
     gp = np.zeros((k, G, 3))
-    gq = np.tile([1.0, 0, 0, 0], (k, G, 1))
+    gq = np.zeros((k, G, 4))  # filled where active only: the rest is never read
     active = np.zeros((k, G), bool)
     for j, gid in enumerate(ids):  # loop over gates, never over steps
         sel = np.flatnonzero(flight.gate_id == gid)
@@ -236,6 +236,17 @@ def _binding_rows(r, active: np.ndarray, config) -> np.ndarray:
     return out
 
 
+def active_poses(al: Aligned) -> list:
+    """Per gate, its poses at the steps where it is active (the filter's sparse form)."""
+    from .pose import GatePose
+
+    poses = []
+    for j in range(len(al.gate_ids)):
+        a = al.gate_active[:, j]
+        poses.append(GatePose(al.gate_position_m[a, j], al.gate_quat_wxyz[a, j]))
+    return poses
+
+
 def _closed_loop(filt, al: Aligned) -> np.ndarray:
     """Re-integrate x[k+1] = x[k] + dt u*[k] from the first pose, filtering the logged nominal at the new x."""
     from .pose import GatePose
@@ -285,7 +296,7 @@ def replay_log(
     al = align(flight, max_age_s)
     filt = SafetyFilter(dmap, config)
     G = len(al.gate_ids)
-    poses = [GatePose(al.gate_position_m[:, j], al.gate_quat_wxyz[:, j]) for j in range(G)]
+    poses = active_poses(al)
     r = filt.filter(al.position_m, al.u_nominal_world, poses, active=al.gate_active)
     k = len(al.time_ns)
     t_s = (al.time_ns - flight.start_time_ns) / 1e9
