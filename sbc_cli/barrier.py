@@ -198,6 +198,10 @@ def sbc_rows(d, grad, config: FilterConfig):
     return A, b
 
 
+# states filtered at once; larger batches are cut into blocks of this size
+_BLOCK_STATES = 1 << 16
+
+
 class FilterResult(NamedTuple):
     """Output of ``SafetyFilter.filter`` for N states and G gates (``filter_one``: no N axis).
 
@@ -279,10 +283,10 @@ class SafetyFilter:
                 sub = pose
             elif pose.batch_shape == (len(idx),) and len(idx) != N:
                 sub = pose  # given at the active states only
+            elif pose.batch_shape == (N,):
+                sub = pose[idx]
             else:
-                bt = np.broadcast_to(pose.position_m, (N, 3))[idx]
-                bq = np.broadcast_to(pose.quaternion_wxyz, (N, 4))[idx]
-                sub = GatePose(bt, bq)
+                raise InputError(f"gate_poses[{j}] has batch shape {pose.batch_shape}, not () or ({N},)")
             p_gate = np.broadcast_to(gate_from_world_points(position_world[idx], sub), (len(idx), 3))
             s = self.dmap.sample(p_gate, certified=self.config.certified)
             n = len(idx)
@@ -337,6 +341,37 @@ class SafetyFilter:
                 raise InputError(f"active must have shape {(N, G)}, got {act.shape}")
         else:
             act = np.ones((N, G), dtype=bool)
+        if N <= _BLOCK_STATES:
+            return self._filter(x, u0, gate_poses, act)
+        # Block by block: every state is filtered on its own, and the temporaries of a block
+        # stay small and are reused (on some machines first-touch page faults on fresh
+        # whole-log temporaries cost more than the arithmetic).
+        out = FilterResult(
+            u=np.empty((N, 3)), modified=np.empty(N, bool), feasible=np.empty(N, bool),
+            status=np.empty(N, np.int8), margin=np.empty(N), d=np.empty((N, G)),
+            grad=np.empty((N, G, 3)), h=np.empty((N, G)),
+        )  # fmt: skip
+        sparse = [p.batch_shape not in ((), (N,)) for p in gate_poses]
+        first = np.zeros(G, np.int64)  # per sparse pose: its entry for the block's first state
+        for a in range(0, N, _BLOCK_STATES):
+            b = min(a + _BLOCK_STATES, N)
+            poses = []
+            for j, p in enumerate(gate_poses):
+                if sparse[j]:
+                    n_j = int(act[a:b, j].sum())
+                    poses.append(p[first[j] : first[j] + n_j])
+                    first[j] += n_j
+                else:
+                    poses.append(p if p.batch_shape == () else p[a:b])
+            part = self._filter(x[a:b], u0[a:b], poses, act[a:b])
+            for whole, piece in zip(out, part, strict=True):
+                whole[a:b] = piece
+        return out
+
+    def _filter(self, x, u0, gate_poses, act) -> FilterResult:
+        """:meth:`filter` of validated arrays."""
+        cfg = self.config
+        N, G = x.shape[0], len(gate_poses)
         d, grad, coll, inmap = self._sample(x, gate_poses, act)
         rowok = act & ~coll
         # The cost grows with the rows per state: build and solve only as many rows as the

@@ -3067,13 +3067,12 @@ class LogWriter:
         if isinstance(status, str):
             columns.append(_table_texts([json.dumps(status)], np.zeros(k, np.int64)))
         else:
-            listed = status.tolist() if isinstance(status, np.ndarray) else status
-            texts = [str(s) for s in listed]
-            if len(texts) != k:
-                raise InputError(f"status has {len(texts)} values for {k} messages")
-            names = sorted(set(texts))
-            code = {name: i for i, name in enumerate(names)}
-            columns.append(_table_texts([json.dumps(n) for n in names], [code[t] for t in texts]))
+            if not (isinstance(status, np.ndarray) and status.dtype.kind == "U"):
+                status = np.array([str(s) for s in status], dtype=str)
+            if len(status) != k:
+                raise InputError(f"status has {len(status)} values for {k} messages")
+            names, code = np.unique(status.reshape(-1), return_inverse=True)
+            columns.append(_table_texts([json.dumps(n) for n in names.tolist()], code))
         channel_id = self._json_channel(topic or self.outputs.diagnostics, "sbc.FilterDiagnostics")
         self._add_rendered(channel_id, channel_id, times, _DIAG_JSON, columns)
 

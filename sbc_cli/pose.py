@@ -105,6 +105,20 @@ class GatePose:
         object.__setattr__(self, "quaternion_wxyz", q)
         object.__setattr__(self, "_R_cache", None)  # R(q), computed when first needed
 
+    def __getitem__(self, index) -> GatePose:
+        """The poses ``index`` (a slice or an index array) of a pose batched along one axis."""
+        shape = self.batch_shape
+        if len(shape) != 1:
+            raise InputError(f"only poses with one batch axis can be indexed, not batch shape {shape}")
+        t = np.broadcast_to(self.position_m, shape + (3,))[index]
+        q = np.broadcast_to(self.quaternion_wxyz, shape + (4,))[index]
+        pose = object.__new__(GatePose)  # already checked and normalised: no second pass
+        object.__setattr__(pose, "position_m", t)  # read-only views of read-only arrays
+        object.__setattr__(pose, "quaternion_wxyz", q)
+        R = self._R_cache
+        object.__setattr__(pose, "_R_cache", None if R is None else np.broadcast_to(R, shape + (3, 3))[index])
+        return pose
+
     @classmethod
     def from_yaw(cls, position_m, yaw_rad) -> GatePose:
         """Pose rotated by yaw_rad about world z: q = (cos(yaw/2), 0, 0, sin(yaw/2)); yaw (...,)."""

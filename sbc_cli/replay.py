@@ -88,11 +88,29 @@ class Aligned:
     quat_wxyz: np.ndarray  # (k, 4) body -> world
     u_nominal_world: np.ndarray  # (k, 3)
     gate_ids: np.ndarray  # (G,)
-    gate_position_m: np.ndarray  # (k, G, 3) world (zero where the gate is not active)
-    gate_quat_wxyz: np.ndarray  # (k, G, 4) world (zero where the gate is not active)
     gate_active: np.ndarray  # (k, G) bool
     stale_steps: int
     cmd_index: np.ndarray  # (k,) index into the log's commands
+    # per gate, its world pose at the steps where it is active, in step order:
+    # positions (n_j, 3) and quaternions (n_j, 4); the dense views below are built on demand
+    gate_world: list = field(default_factory=list)
+
+    @property
+    def gate_position_m(self) -> np.ndarray:
+        """(k, G, 3) world gate positions (zero where the gate is not active)."""
+        return self._dense(0, 3)
+
+    @property
+    def gate_quat_wxyz(self) -> np.ndarray:
+        """(k, G, 4) world gate orientations (zero where the gate is not active)."""
+        return self._dense(1, 4)
+
+    def _dense(self, which: int, width: int) -> np.ndarray:
+        k, G = self.gate_active.shape
+        out = np.zeros((k, G, width))
+        for j, pose in enumerate(self.gate_world):
+            out[self.gate_active[:, j], j] = pose[which]
+        return out
 
 
 def align(flight, max_age_s: float = 0.25) -> Aligned:
@@ -120,8 +138,7 @@ def align(flight, max_age_s: float = 0.25) -> Aligned:
         u = np.einsum("kij,kj->ki", R, u)
     ids = np.unique(flight.gate_id) if len(flight.gate_id) else np.zeros(0, np.int64)
     k, G = len(t), len(ids)
-    gp = np.zeros((k, G, 3))
-    gq = np.zeros((k, G, 4))  # filled where active only: the rest is never read
+    world = []
     active = np.zeros((k, G), bool)
     for j, gid in enumerate(ids):  # loop over gates, never over steps
         sel = np.flatnonzero(flight.gate_id == gid)
@@ -133,8 +150,9 @@ def align(flight, max_age_s: float = 0.25) -> Aligned:
         if flight.gate_frame == "drone":
             pos = x[live] + np.einsum("kij,kj->ki", R[live], pos)
             quat = _quat_mul(q[live], quat)
-        gp[live, j], gq[live, j], active[:, j] = pos, quat, gf
-    return Aligned(t, x, q, u, ids, gp, gq, active, int(len(tc) - len(keep)), keep)
+        world.append((pos, quat))
+        active[:, j] = gf
+    return Aligned(t, x, q, u, ids, active, int(len(tc) - len(keep)), keep, world)
 
 
 def truth_clearance(flight, body: BodyShape, gate_mesh=None) -> dict:
@@ -240,11 +258,7 @@ def active_poses(al: Aligned) -> list:
     """Per gate, its poses at the steps where it is active (the filter's sparse form)."""
     from .pose import GatePose
 
-    poses = []
-    for j in range(len(al.gate_ids)):
-        a = al.gate_active[:, j]
-        poses.append(GatePose(al.gate_position_m[a, j], al.gate_quat_wxyz[a, j]))
-    return poses
+    return [GatePose(pos, quat) for pos, quat in al.gate_world]
 
 
 def _closed_loop(filt, al: Aligned) -> np.ndarray:
@@ -255,8 +269,9 @@ def _closed_loop(filt, al: Aligned) -> np.ndarray:
     x = np.empty((k, 3))
     x[0] = al.position_m[0]
     dt = np.diff(al.time_ns) / 1e9
+    gp, gq = al.gate_position_m, al.gate_quat_wxyz  # dense views, built once
     for i in range(k - 1):  # sequential by nature: each state depends on the last command
-        poses = [GatePose(al.gate_position_m[i, j], al.gate_quat_wxyz[i, j]) for j in np.flatnonzero(al.gate_active[i])]
+        poses = [GatePose(gp[i, j], gq[i, j]) for j in np.flatnonzero(al.gate_active[i])]
         if poses:
             r = filt.filter(x[i : i + 1], al.u_nominal_world[i : i + 1], poses)
             u = r.u[0]
@@ -370,6 +385,9 @@ def step_minima(al: Aligned, r) -> tuple[np.ndarray, np.ndarray]:
     return np.where(np.isinf(d), np.nan, d), np.where(np.isinf(h), np.nan, h)
 
 
+_WRITE_BLOCK = 1 << 16  # steps rendered at once
+
+
 def write_output(out, log_path, flight, al: Aligned, r, d_min, h_min, force: bool = False) -> None:
     """The replayed log: every input message and metadata record copied, plus safe commands (in the
     input command's frame and type), diagnostics and scene arrows, one of each per step."""
@@ -388,12 +406,20 @@ def write_output(out, log_path, flight, al: Aligned, r, d_min, h_min, force: boo
             w.add_metadata(name, data)
         # read_log already reported what could not be read (flight.warnings)
         w.copy_log(log_path, report=[])
-        w.write_safe_commands(al.time_ns, u_out, flight.cmd_frame, like=flight.command_channel)
-        w.write_diagnostics_batch(
-            al.time_ns, d_m=d_min, h=h_min, margin=r.margin, modified=r.modified, feasible=r.feasible,
-            status=[names[s] for s in r.status.tolist()], gate_id=int(al.gate_ids[0]) if G == 1 else -1,
-        )  # fmt: skip
-        w.write_scene_arrows_batch(al.time_ns, al.position_m, al.u_nominal_world, r.u)
+        # topic by topic, in blocks of steps: the same messages, with small temporaries
+        k = len(al.time_ns)
+        blocks = [slice(a, min(a + _WRITE_BLOCK, k)) for a in range(0, k, _WRITE_BLOCK)]
+        for b in blocks:
+            w.write_safe_commands(al.time_ns[b], u_out[b], flight.cmd_frame, like=flight.command_channel)
+        status = np.array([names.get(i, str(i)) for i in range(-128, 128)], dtype=str)
+        for b in blocks:
+            w.write_diagnostics_batch(
+                al.time_ns[b], d_m=d_min[b], h=h_min[b], margin=r.margin[b], modified=r.modified[b],
+                feasible=r.feasible[b], status=status[r.status[b].astype(np.int64) + 128],
+                gate_id=int(al.gate_ids[0]) if G == 1 else -1,
+            )  # fmt: skip
+        for b in blocks:
+            w.write_scene_arrows_batch(al.time_ns[b], al.position_m[b], al.u_nominal_world[b], r.u[b])
 
 
 def _plot(path, al, r, t_s, d_min, h_min, loop, config, force):

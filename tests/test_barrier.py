@@ -255,3 +255,52 @@ def test_closed_loop_never_collides_and_h_obeys_the_bound():
     assert (h >= -1e-9).all()
     assert h.min() < 0.05  # the runs really came close to the boundary
     assert n_modified > runs * 10  # the filter was really exercised
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 4), st.integers(60, 400))
+def test_blocks_and_poses_at_active_states_change_nothing(seed, G, block):
+    """Filtering block by block, and poses given at the active states only, give the same
+    map samples and statuses, and the same commands up to rounding (a block may have fewer
+    rows per state than the whole batch, and the QP then takes another path)."""
+    import sbc_cli.barrier as barrier
+
+    rng = np.random.default_rng(seed)
+    N = 900
+    x = rng.uniform(-1.5, 1.5, (N, 3))
+    u = rng.uniform(-3, 3, (N, 3))
+    act = rng.random((N, G)) < 0.6
+    poses = [GatePose(rng.normal(0, 0.2, (N, 3)), rng.normal(size=(N, 4))) for _ in range(G)]
+    f = SafetyFilter(BoxMap(), pinned())
+    whole = f.filter(x, u, poses, active=act)
+    sparse = [p[act[:, j]] for j, p in enumerate(poses)]
+    saved = barrier._BLOCK_STATES
+    try:
+        barrier._BLOCK_STATES = block
+        results = [f.filter(x, u, poses, active=act), f.filter(x, u, sparse, active=act)]
+    finally:
+        barrier._BLOCK_STATES = saved
+    results.append(f.filter(x, u, sparse, active=act))
+    assert whole.modified.any() and not whole.modified.all()
+    for r in results:
+        for name, a, b in zip(whole._fields, whole, r, strict=True):
+            assert a.dtype == b.dtype, name
+            if name in ("u", "margin"):
+                np.testing.assert_allclose(a, b, rtol=0, atol=1e-9, err_msg=name)
+            else:
+                assert np.array_equal(a, b, equal_nan=True), name
+
+
+def test_pose_indexing():
+    rng = np.random.default_rng(1)
+    p = GatePose(rng.normal(size=(5, 3)), rng.normal(size=(5, 4)))
+    R = p.rotation
+    q = p[1:4]
+    assert q.batch_shape == (3,)
+    np.testing.assert_array_equal(q.position_m, p.position_m[1:4])
+    np.testing.assert_array_equal(q.rotation, R[1:4])
+    np.testing.assert_array_equal(p[[0, 4]].quaternion_wxyz, p.quaternion_wxyz[[0, 4]])
+    with pytest.raises(InputError):
+        GatePose.identity()[0:1]
+    with pytest.raises(InputError):
+        SafetyFilter(BoxMap(), pinned()).filter(np.zeros((2, 3)), np.zeros((2, 3)), [p])
