@@ -360,7 +360,7 @@ def parse_int(buf, start, end):
 _MAX_REPR = 24  # len('-1.2345678901234567e-308'); positional forms are shorter
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _relayout(src, n, out, offsets):
     """Rewrite orjson's ``[tok,tok,...]`` into concatenated ``float.__repr__`` strings.
 

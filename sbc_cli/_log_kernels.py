@@ -80,7 +80,7 @@ def _walk(buf):
     return n, SCAN_OK, pos
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def scan_records(buf):
     """Walk the records of decompressed chunk data ``buf`` (uint8).
 
@@ -385,7 +385,7 @@ def _parse_message(buf, pos, end, i, span, flags, seen, st_node, st_array, st_co
                 return False
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def json_extract(
     buf, starts, ends, node_kind, node_slot, node_size, e_first, e_count, e_kstart, e_kend,
     e_index, e_child, keys, n_slots,
@@ -457,7 +457,16 @@ def _copy(out, p, src, a, b):
     return p + b - a
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True, inline="always")
+def _copy_any(out, p, src, a, b):
+    """:func:`_copy`, with memcpy (a slice assignment) for long runs, where it pays for the view."""
+    if b - a > 48:
+        out[p : p + b - a] = src[a:b]
+        return p + b - a
+    return _copy(out, p, src, a, b)
+
+
+@numba.njit(cache=True, nogil=True)
 def pack_records(payload, offsets, channel, sequence, log_time, publish_time):
     """Message records (header + fields + payload) of payloads ``payload[offsets[i]:offsets[i+1]]``.
 
@@ -478,7 +487,7 @@ def pack_records(payload, offsets, channel, sequence, log_time, publish_time):
     return out, rec
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def gather_records(src, rec_start, rec_len, channel):
     """Copies of the records ``src[rec_start[i] : rec_start[i] + rec_len[i]]`` with their
     channel id replaced by ``channel[i]``; returns the bytes and the (n + 1,) offsets."""
@@ -501,7 +510,7 @@ def gather_records(src, rec_start, rec_len, channel):
     return out, rec
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def render_records(pieces, piece_off, table, table_off, index, channel, sequence, log_time, publish_time):
     """Message records of JSON payloads made of constant pieces and per-message texts.
 
@@ -527,14 +536,14 @@ def render_records(pieces, piece_off, table, table_off, index, channel, sequence
         _put_head(out, p, rec[i + 1] - p - 9, channel[i], sequence[i], log_time[i], publish_time[i])
         p += 31
         for s in range(S + 1):
-            p = _copy(out, p, pieces, piece_off[s], piece_off[s + 1])
+            p = _copy_any(out, p, pieces, piece_off[s], piece_off[s + 1])
             if s < S:
                 j = index[s, i]
                 p = _copy(out, p, table, table_off[j], table_off[j + 1])
     return out, rec
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def json_numbers(buf, span, flags, slot_kind):
     """Values (n, S) float64 of the tokens found by :func:`json_extract`, as Python's json
     module and ``float()`` / ``int()`` give them, and (n,) ok.
@@ -580,7 +589,7 @@ def json_numbers(buf, span, flags, slot_kind):
     return values, ok
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def match_strings(buf, span, table, table_off):
     """Index into the string table of each span ``buf[span[i, 0]:span[i, 1]]`` (n,), -1 if absent."""
     n = span.shape[0]
@@ -602,7 +611,7 @@ def match_strings(buf, span, table, table_off):
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def format_ints(values):
     """Decimal text of each int64 (what ``str(int)`` gives): (text uint8, (n + 1,) offsets)."""
     n = values.shape[0]

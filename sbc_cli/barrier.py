@@ -333,7 +333,6 @@ class SafetyFilter:
             raise InputError(f"u_nominal_world must have shape {x.shape}, got {u0.shape}")
         if not (np.isfinite(x).all() and np.isfinite(u0).all()):
             raise InputError("position_world or u_nominal_world contains NaN or infinite values")
-        cfg = self.config
         N, G = x.shape[0], len(gate_poses)
         if active is not None:
             act = np.asarray(active, dtype=bool)

@@ -553,16 +553,61 @@ def _columns(data, buf, index, start, length, channel, sequence, log_time, publi
     )  # fmt: skip
 
 
+_MERGE_BYTES = 4 << 20  # chunks of messages read as one batch, up to this many bytes
+
+
 def _scan_batches(path: Path, state: _ScanState) -> Iterator[list | _Columns]:
     """Yield the Message records of the data section in file order, in batches.
 
-    A batch is a :class:`_Columns` (the messages of a chunk) or a list of tuples
-    ``(channel_id, log_time, data, publish_time, sequence)`` (the rest); only
-    messages on a channel defined before them are yielded. Schemas, channels and metadata
-    go into ``state`` (a list is yielded before a schema or channel record that follows
-    messages is filed, so a consumer sees each message with the channels defined before
-    it). A damaged chunk is skipped (its framing is intact, so the next record can still
-    be found); damaged framing stops the scan. Either way the reason is recorded in
+    A batch is a :class:`_Columns` (the messages of consecutive chunks with no other record
+    between them, merged up to :data:`_MERGE_BYTES`: the per-batch work is Python) or a
+    list of tuples ``(channel_id, log_time, data, publish_time, sequence)`` (the rest);
+    only messages on a channel defined before them are yielded. See :func:`_scan_records`.
+    """
+    pending: list[_Columns] = []
+    size = 0
+    for records in _scan_records(path, state):
+        pure = len(records) == 1 and type(records[0]) is _Columns
+        if pending and not pure:  # before anything else is filed
+            yield _merge_columns(pending)
+            pending, size = [], 0
+        for batch in _file_records(records, state):
+            if not pure:
+                yield batch
+                continue
+            pending.append(batch)
+            size += len(batch.data)
+            if size >= _MERGE_BYTES:
+                yield _merge_columns(pending)
+                pending, size = [], 0
+    if pending:
+        yield _merge_columns(pending)
+
+
+def _merge_columns(parts: list[_Columns]) -> _Columns:
+    """One batch of the messages of ``parts`` (consecutive chunks), over one buffer."""
+    if len(parts) == 1:
+        return parts[0]
+    data = b"".join(p.data for p in parts)
+    base = np.cumsum([0, *(len(p.data) for p in parts[:-1])])
+    cat = lambda name, shift=False: np.concatenate(  # noqa: E731
+        [getattr(p, name) + b if shift else getattr(p, name) for p, b in zip(parts, base)]
+    )
+    return _Columns(
+        data, np.frombuffer(data, dtype=np.uint8), cat("channel"), cat("log_time"), cat("publish_time"),
+        cat("sequence"), cat("start", True), cat("end", True), cat("rec_start", True), cat("rec_len"),
+    )  # fmt: skip
+
+
+def _scan_records(path: Path, state: _ScanState) -> Iterator[list]:
+    """Yield the records of the data section in file order, a list per chunk or record.
+
+    Messages come as :class:`_Columns` (runs of a chunk's messages) or tuples ``(channel_id,
+    log_time, data, publish_time, sequence)``, schemas and channels as ``mcap.records``
+    objects, for :func:`_file_records` to file in order (so that a consumer sees each
+    message with the channels defined before it). Metadata and the header go into
+    ``state``. A damaged chunk is skipped (its framing is intact, so the next record can
+    still be found); damaged framing stops the scan. Either way the reason is recorded in
     ``state`` rather than raised, so callers keep whatever was readable.
     """
     from mcap.data_stream import ReadDataStream
@@ -602,7 +647,7 @@ def _scan_batches(path: Path, state: _ScanState) -> Iterator[list | _Columns]:
                             _inflate(chunk, offset, path, partial_of=length), partial=True
                         )
                         recovered = sum(type(r) is tuple for r in records)
-                        yield from _file_records(records, state)
+                        yield records
                     except LogError:
                         raise
                     except Exception:  # noqa: BLE001 - nothing more is readable
@@ -651,7 +696,7 @@ def _scan_batches(path: Path, state: _ScanState) -> Iterator[list | _Columns]:
                 state.stop(offset, f"corrupted record (opcode 0x{opcode:02x}): {exc!r}")
                 return
             if records:
-                yield from _file_records(records, state)
+                yield records
             offset += 9 + length
 
 
