@@ -1,21 +1,22 @@
 """Benchmark of ``sbc replay``: steps per second end to end, and where the time goes.
 
-Run: ``.venv/bin/python benchmarks/replay.py [--steps 200000] [--map maps/gate-inflated.h5]``
+Run: ``.venv/bin/python benchmarks/replay.py [--steps 1000000] [--repeat 3] [--encoding json|ros2]``
 
-The log is written directly with ``sbc_cli.logs.LogWriter`` (JSON encoding, 20 Hz): a drone
-flying a straight line along +x at 4 m/s, 0.55 m off the centre line, through a row of
-gates 10 m apart (ids cycling 0..7, so the replay sees 8 gates), each step with a pose,
-the next gate's estimate relative to the drone, and a body-frame command drifting towards
-the bar (so that the filter has work to do near every gate). Then:
+The log is written directly with ``sbc_cli.logs.LogWriter`` (20 Hz): a drone flying a
+straight line along +x at 4 m/s, 0.55 m off the centre line, through a row of gates 10 m
+apart (ids cycling 0..7, so the replay sees 8 gates), each step with a pose, the next
+gate's estimate relative to the drone, and a body-frame command drifting towards the bar
+(so that the filter has work to do near every gate). Then, in this process, with
+``keep_freed_memory()`` as ``sbc`` calls it:
 
-* **end to end**: ``replay_log(log, map, out=...)`` (read, align, filter, write the output MCAP);
-* **stages**, timed separately by calling the same library pieces:
-  decode (``read_log``), align (``replay.align``), filter (``SafetyFilter.filter`` on the
-  aligned arrays), encode (a ``LogWriter`` copying every input message with
-  ``copy_log`` and adding ``/sbc/safe_cmd``, ``/sbc/diagnostics`` and ``/sbc/arrows``,
-  one message each per step, with the batched ``write_safe_commands``,
-  ``write_diagnostics_batch`` and ``write_scene_arrows_batch``), split into the copy and
-  the three new topics.
+* **end to end**: ``replay_log(log, map, out=...)`` (read, align, filter, write the output
+  MCAP with every input message copied and three new topics), ``--repeat`` times. The
+  first run pays for first-touching the process's memory (on this class of VM that is
+  slow: the 1 GiB figure printed first); the later ones reuse it. Both are reported.
+* **stages**, timed separately by calling the same library pieces: decode (``read_log``),
+  align (``replay.align``), filter (``SafetyFilter.filter`` on the aligned arrays), encode
+  (``replay.write_output``: the copy and ``/sbc/safe_cmd``, ``/sbc/diagnostics``,
+  ``/sbc/arrows``, one message each per step).
 
 The figure is steps (commands) per second; the target is >= 100 k steps/s on a 2-core machine.
 """
@@ -46,32 +47,59 @@ GATE_SPACING_M = 10.0
 LATERAL_M = 0.55  # inside the 1.5 m opening, 0.2 m from the side bar's inner face
 
 
-def write_flight(path: Path, steps: int) -> None:
+def write_flight(path: Path, steps: int, encoding: str = "json") -> None:
     """The straight-line flight of the module docstring, ``steps`` commands."""
     dt = DT_NS / 1e9
     x = np.arange(steps) * SPEED * dt - 5.0
     nxt = np.floor(x / GATE_SPACING_M).astype(np.int64) + 1  # the next gate ahead
     gate_x = nxt * GATE_SPACING_M
     ident = (0.0, 0.0, 0.0, 1.0)
-    with LogWriter(path, "json", force=True) as w:
+    bounds = dict(translation_bound_m=(0.25, 0.25, 0.15), yaw_bound_deg=8.0)
+    with LogWriter(path, encoding, force=True) as w:
+        if encoding == "ros2":
+            w.write_gate_error_bounds(bounds["translation_bound_m"], bounds["yaw_bound_deg"])
+            bounds = {}
         for i in range(steps):
             t = T0 + i * DT_NS
             pos = (float(x[i]), LATERAL_M, 2.0)
             w.write_pose(t, pos, ident)
             rel = (float(gate_x[i] - x[i]), -LATERAL_M, 0.0)  # drone frame = world frame (yaw 0)
-            w.write_gate_estimate(t, int(nxt[i] % 8), rel, ident, "drone",
-                                  translation_bound_m=(0.25, 0.25, 0.15), yaw_bound_deg=8.0)  # fmt: skip
+            w.write_gate_estimate(t, int(nxt[i] % 8), rel, ident, "drone", **bounds)
             w.write_command(t, (SPEED, 0.3, 0.0), "body")
+
+
+_FIRST_TOUCH = """
+import time, numpy as np
+t = time.perf_counter(); a = np.ones(1 << 27); first = time.perf_counter() - t
+t = time.perf_counter(); a += 1.0; print(first, time.perf_counter() - t)
+"""
+
+
+def first_touch_s() -> tuple[float, float]:
+    """(s to allocate and first touch 1 GiB, s for a second pass), in a fresh process (in
+    this one, the freed gigabyte would be reused by the runs and flatter them)."""
+    import subprocess
+
+    out = subprocess.run([sys.executable, "-c", _FIRST_TOUCH], capture_output=True, text=True, check=True)
+    first, second = map(float, out.stdout.split())
+    return first, second
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--steps", type=int, default=200_000, help="commands in the log (default 200000)")
+    ap.add_argument("--steps", type=int, default=1_000_000, help="commands in the log (default 1000000)")
+    ap.add_argument("--repeat", type=int, default=3, help="end-to-end runs (default 3)")
+    ap.add_argument("--encoding", choices=("json", "ros2"), default="json", help="log encoding (default json)")
     ap.add_argument("--map", type=Path, default=ROOT / "maps" / "gate-inflated.h5", help="map (.h5)")
     ap.add_argument("--workdir", type=Path, default=None, help="where to write the logs (default: a temp dir)")
     args = ap.parse_args(argv)
-    if args.steps < 10:
-        ap.error("--steps must be >= 10")
+    if args.steps < 10 or args.repeat < 1:
+        ap.error("--steps must be >= 10 and --repeat >= 1")
+    from sbc_cli.memory import keep_freed_memory
+
+    keep_freed_memory()
+    first, second = first_touch_s()
+    print(f"this machine: first touch of 1 GiB {first:.2f} s, a second pass {second:.2f} s")
     tmp = tempfile.TemporaryDirectory() if args.workdir is None else None
     work = Path(tmp.name) if tmp else args.workdir
     work.mkdir(parents=True, exist_ok=True)
@@ -82,24 +110,26 @@ def main(argv=None) -> int:
         map_path = work / "gate.h5"
         print(f"{args.map} not found: building a 0.1 m map of the sample gate at {map_path}")
         build_map(map_path, resolution_m=0.1, force=True)
-    log, out = work / "bench.mcap", work / "bench-safe.mcap"
+    log, out = work / f"bench-{args.encoding}.mcap", work / "bench-safe.mcap"
     n = args.steps
     print(f"cpus: {os.cpu_count()}, map: {map_path} ({DistanceMap.load(map_path).grid.shape} nodes)")
 
     t = time.perf_counter()
-    write_flight(log, n)
+    write_flight(log, n, args.encoding)
     t_write = time.perf_counter() - t
     print(f"wrote {log.name}: {n:,} steps ({3 * n:,} messages, {log.stat().st_size / 2**20:.1f} MiB) in {t_write:.2f} s")
 
     # warm-up on a short log: imports and compiled kernels
     warm = work / "warm.mcap"
-    write_flight(warm, 200)
+    write_flight(warm, 2000, args.encoding)
     replay_log(warm, map_path, out=work / "warm-safe.mcap", force=True)
 
-    t = time.perf_counter()
-    rep = replay_log(log, map_path, out=out, force=True)
-    t_total = time.perf_counter() - t
-    assert rep.steps == n, rep.steps
+    runs = []
+    for _ in range(args.repeat):
+        t = time.perf_counter()
+        rep = replay_log(log, map_path, out=out, force=True)
+        runs.append(time.perf_counter() - t)
+        assert rep.steps == n, rep.steps
 
     # the stages, separately
     t = time.perf_counter()
@@ -111,8 +141,7 @@ def main(argv=None) -> int:
     dmap = DistanceMap.load(map_path)
     filt = SafetyFilter(dmap, FilterConfig())
     t = time.perf_counter()
-    poses = active_poses(al)
-    r = filt.filter(al.position_m, al.u_nominal_world, poses, active=al.gate_active)
+    r = filt.filter(al.position_m, al.u_nominal_world, active_poses(al), active=al.gate_active)
     t_filter = time.perf_counter() - t
     t = time.perf_counter()
     d_min, h_min = step_minima(al, r)
@@ -122,16 +151,20 @@ def main(argv=None) -> int:
     parts = {"decode (read_log)": t_decode, "align": t_align, "filter (SafetyFilter.filter)": t_filter,
              "encode (copy + 3 new topics)": t_encode}  # fmt: skip
     s = sum(parts.values())
-    print()
-    print(f"replay_log end to end: {t_total:.2f} s for {n:,} steps = {n / t_total:,.0f} steps/s "
-          f"({rep.modified_steps:,} modified, {len(al.gate_ids)} gates)")  # fmt: skip
+    print(f"\n{args.encoding} log, {n:,} steps ({rep.modified_steps:,} modified, {len(al.gate_ids)} gates), "
+          f"output {out.stat().st_size / 2**20:.0f} MiB")  # fmt: skip
+    for i, v in enumerate(runs):
+        print(f"replay_log end to end, run {i + 1}: {v:6.2f} s = {n / v:9,.0f} steps/s")
+    later = runs[1:] or runs
+    median = float(np.median(later))
     print(f"{'stage':32s} {'s':>8s} {'share':>7s} {'steps/s':>12s}")
     for name, v in parts.items():
         print(f"{name:32s} {v:8.2f} {100 * v / s:6.1f}% {n / v:12,.0f}")
     print(f"{'sum of stages':32s} {s:8.2f} {'':7s} {n / s:12,.0f}")
     target = 100_000
-    verdict = "meets" if n / t_total >= target else "MISSES"
-    print(f"\nend to end {n / t_total:,.0f} steps/s {verdict} the {target:,} steps/s target")
+    for what, v in (("first run", runs[0]), ("median of the later runs" if len(runs) > 1 else "the run", median)):
+        verdict = "meets" if n / v >= target else "MISSES"
+        print(f"end to end, {what}: {n / v:,.0f} steps/s {verdict} the {target:,} steps/s target")
     if tmp:
         tmp.cleanup()
     return 0

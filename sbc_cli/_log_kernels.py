@@ -451,9 +451,11 @@ def _put_head(out, p, length, channel, sequence, log_time, publish_time):
 
 @numba.njit(cache=True, _nrt=False, inline="always")
 def _copy(out, p, src, a, b):
-    # a byte loop, not a slice assignment: numba makes (and refcounts) a view per slice
-    for k in range(b - a):
-        out[p + k] = src[a + k]
+    # a byte loop, not a slice assignment: numba makes (and refcounts) a view per slice;
+    # unsigned indexes, so that numba adds no negative-index wraparound (twice as fast)
+    up, ua = np.uint64(p), np.uint64(a)
+    for k in range(np.uint64(b - a)):
+        out[up + k] = src[ua + k]
     return p + b - a
 
 

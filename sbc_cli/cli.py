@@ -511,6 +511,9 @@ def inspect_cmd(
 
 def main():
     """Console-script entry point."""
+    from .memory import keep_freed_memory
+
+    keep_freed_memory()  # a run is one process: keep freed arrays' memory for the next ones
     app(prog_name="sbc")
 
 

@@ -515,6 +515,11 @@ class _Columns:
         )  # fmt: skip
 
 
+def _tiles(c: _Columns) -> bool:
+    """The records of ``c`` follow one another with nothing between them."""
+    return bool((c.rec_start[1:] == c.rec_start[:-1] + c.rec_len[:-1]).all())
+
+
 def _chunk_columns(data: bytes) -> list:
     """:func:`_chunk_records` with the runs of messages as :class:`_Columns`.
 
@@ -2691,8 +2696,13 @@ class LogWriter:
                 part, out = part.take(keep), out[keep]
             if not len(part):
                 continue
-            records, rec = gather_records(part.buf, part.rec_start, part.rec_len, out)
-            self._mcap.add_block(records, rec, out, part.log_time)
+            if (out == part.channel).all() and _tiles(part):
+                # the same ids, records back to back: the input bytes are the output's
+                rec = np.append(part.rec_start, part.rec_start[-1] + part.rec_len[-1])
+                self._mcap.add_block(part.buf, rec, out, part.log_time)
+            else:
+                records, rec = gather_records(part.buf, part.rec_start, part.rec_len, out)
+                self._mcap.add_block(records, rec, out, part.log_time)
             for channel_id, count in zip(*np.unique(out, return_counts=True)):
                 self._sequence[int(channel_id)] = self._sequence.get(int(channel_id), 0) + int(count)
             self.message_count += len(part)
