@@ -19,7 +19,7 @@ from sbc_cli.cli import app
 from sbc_cli.distance_map import DistanceMap
 from sbc_cli.errors import InputError, LogError, OutputExistsError
 from sbc_cli.logs import LogTopics, LogWriter, read_log
-from sbc_cli.replay import BodyShape, align, parse_body, replay_log, replay_many
+from sbc_cli.replay import BodyShape, active_poses, align, parse_body, replay_log, replay_many
 from sbc_cli.simulate import simulate
 
 T0 = 1_700_000_000 * 10**9
@@ -724,3 +724,47 @@ def test_cli_bad_options(tmp_path, replay_map, args, needle):
     err = res.stderr.strip()
     assert err.startswith("error:") and needle in err and len(err.splitlines()) == 1, err
     assert not out.exists()
+
+
+def test_gate_poses_kept_at_active_steps_only(tmp_path, replay_map):
+    """Aligned keeps each gate's poses at its active steps; the dense views put them back in
+    place (zero elsewhere), and a gate estimate that goes stale stops being active."""
+    n = 30
+    times = [T0 + i * DT for i in range(n)]
+    gates = [(t, 0, GATE, (0.0, 0.0, 0.0, 1.0), "world") for t in times[:10]]  # then silent
+    gates += [(t, 5, GATE + np.array([20.0, 0, 0]), (0.0, 0.0, 0.0, 1.0), "world") for t in times[5:]]
+    log = write_log(
+        tmp_path / "stale.mcap",
+        poses=[(t, GATE + NEAR_BAR, (0.0, 0.0, 0.0, 1.0)) for t in times],
+        cmds=[(t, (1.0, 0.0, 0.0), "world") for t in times],
+        gates=gates,
+    )
+    al = align(read_log(log), max_age_s=0.25)
+    act = al.gate_active
+    assert act.shape == (n, 2)
+    age_steps = int(0.25e9 // DT)
+    assert act[: 10 + age_steps, 0].all() and not act[10 + age_steps + 1 :, 0].any()
+    assert not act[:5, 1].any() and act[5:, 1].all()
+    for j, (pos, quat) in enumerate(al.gate_world):
+        assert len(pos) == len(quat) == act[:, j].sum()
+        np.testing.assert_array_equal(al.gate_position_m[act[:, j], j], pos)
+        np.testing.assert_array_equal(al.gate_quat_wxyz[act[:, j], j], quat)
+        assert not al.gate_position_m[~act[:, j], j].any() and not al.gate_quat_wxyz[~act[:, j], j].any()
+    poses = active_poses(al)
+    assert [p.batch_shape for p in poses] == [(int(act[:, j].sum()),) for j in range(2)]
+    rep = replay_log(log, replay_map)
+    assert rep.per_gate["0"]["steps_in_view"] == int(act[:, 0].sum())
+    assert rep.per_gate["5"]["steps_in_view"] == n - 5
+
+
+def test_keep_freed_memory_is_harmless():
+    import subprocess
+    import sys
+
+    code = (
+        "from sbc_cli.memory import keep_freed_memory; import numpy as np; ok = keep_freed_memory(); "
+        "a = np.ones(1 << 23); del a; b = np.ones(1 << 23); print(ok, b.sum())"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out[1] == str(float(1 << 23))
+    assert out[0] == ("True" if sys.platform.startswith("linux") else "False")
