@@ -294,7 +294,6 @@ def replay_log(
     from .barrier import FilterConfig, FilterStatus, SafetyFilter
     from .distance_map import DistanceMap
     from .logs import DEFAULT_TOPICS, LogWarning, read_log
-    from .pose import GatePose
 
     for p in (out, report_path, plot_path):
         if p is not None:
@@ -310,13 +309,10 @@ def replay_log(
         flight = dataclasses.replace(flight, cmd_frame=cmd_frame)
     al = align(flight, max_age_s)
     filt = SafetyFilter(dmap, config)
-    G = len(al.gate_ids)
-    poses = active_poses(al)
-    r = filt.filter(al.position_m, al.u_nominal_world, poses, active=al.gate_active)
+    r, d_min, h_min, gate_stats = _filter_steps(filt, al)
     k = len(al.time_ns)
     t_s = (al.time_ns - flight.start_time_ns) / 1e9
     corr = np.linalg.norm(r.u - al.u_nominal_world, axis=1)
-    d_min, h_min = step_minima(al, r)
 
     def at_min(values):
         if not np.isfinite(values).any():
@@ -324,15 +320,13 @@ def replay_log(
         i = int(np.nanargmin(values))
         return float(values[i]), float(t_s[i])
 
-    binding = _binding_rows(r, al.gate_active, config)
     per_gate = {}
     for j, gid in enumerate(al.gate_ids):
-        a = al.gate_active[:, j]
-        dj = np.where(a, r.d[:, j], np.nan)
+        in_view, modified, closest = gate_stats[j]
         per_gate[str(int(gid))] = {
-            "steps_in_view": int(a.sum()),
-            "modified_steps": int((r.modified & binding[:, j]).sum()),
-            "min_distance_m": None if not a.any() else float(np.nanmin(np.maximum(dj, 0.0))),
+            "steps_in_view": in_view,
+            "modified_steps": modified,
+            "min_distance_m": None if not in_view else closest,
         }
     dmin, dmin_t = at_min(d_min)
     hmin, hmin_t = at_min(h_min)
@@ -371,17 +365,63 @@ def replay_log(
     return rep
 
 
+_FILTER_BLOCK = 1 << 16  # steps filtered at once by replay_log
+
+
+def _filter_steps(filt, al: Aligned):
+    """The filter over the whole log, block by block, keeping what the replay reports.
+
+    Returns ``(r, d_min, h_min, gate_stats)``: ``r`` a FilterResult with the per-step fields
+    (``u``, ``modified``, ``feasible``, ``status``, ``margin``; ``d``, ``grad`` and ``h`` are
+    None: per gate and step they would be most of the replay's memory), the per-step minima
+    of :func:`step_minima`, and per gate (steps in view, modified steps where its row binds,
+    smallest distance in view).
+    """
+    from .barrier import FilterResult
+
+    k, G = al.gate_active.shape
+    u, status, margin = np.empty((k, 3)), np.empty(k, np.int8), np.empty(k)
+    modified, feasible = np.empty(k, bool), np.empty(k, bool)
+    d_min, h_min = np.empty(k), np.empty(k)
+    in_view, bound, closest = np.zeros(G, np.int64), np.zeros(G, np.int64), np.full(G, np.inf)
+    poses = active_poses(al)
+    first = np.zeros(G, np.int64)  # each gate's pose entry at the block's first step
+    for a in range(0, k, _FILTER_BLOCK):
+        b = min(a + _FILTER_BLOCK, k)
+        act = al.gate_active[a:b]
+        counts = act.sum(axis=0)
+        block_poses = [p[first[j] : first[j] + counts[j]] for j, p in enumerate(poses)]
+        first += counts
+        r = filt.filter(al.position_m[a:b], al.u_nominal_world[a:b], block_poses, active=act)
+        u[a:b], status[a:b], margin[a:b] = r.u, r.status, r.margin
+        modified[a:b], feasible[a:b] = r.modified, r.feasible
+        d_min[a:b], h_min[a:b] = _minima(act, r)
+        binding = _binding_rows(r, act, filt.config)
+        in_view += counts
+        bound += (r.modified[:, None] & binding).sum(axis=0)
+        with np.errstate(invalid="ignore"):
+            d = np.where(act & ~np.isnan(r.d), np.maximum(r.d, 0.0), np.inf)
+        np.minimum(closest, d.min(axis=0, initial=np.inf), out=closest)
+    r = FilterResult(u=u, modified=modified, feasible=feasible, status=status, margin=margin, d=None, grad=None, h=None)
+    stats = [(int(n), int(m), float(c)) for n, m, c in zip(in_view, bound, closest)]
+    return r, d_min, h_min, stats
+
+
 def step_minima(al: Aligned, r) -> tuple[np.ndarray, np.ndarray]:
     """Per step, the smallest distance (clipped at 0) and the smallest finite h over the gates in view (NaN: none).
 
     h is -inf in collision; those steps are counted by their status instead.
     """
-    k, G = al.gate_active.shape
+    return _minima(al.gate_active, r)
+
+
+def _minima(active: np.ndarray, r) -> tuple[np.ndarray, np.ndarray]:
+    k, G = active.shape
     if G == 0:
         return np.full(k, np.nan), np.full(k, np.nan)
     with np.errstate(all="ignore"):
-        d = np.where(al.gate_active & ~np.isnan(r.d), np.maximum(r.d, 0.0), np.inf).min(axis=1)
-        h = np.where(al.gate_active & np.isfinite(r.h), r.h, np.inf).min(axis=1)
+        d = np.where(active & ~np.isnan(r.d), np.maximum(r.d, 0.0), np.inf).min(axis=1)
+        h = np.where(active & np.isfinite(r.h), r.h, np.inf).min(axis=1)
     return np.where(np.isinf(d), np.nan, d), np.where(np.isinf(h), np.nan, h)
 
 
@@ -395,9 +435,11 @@ def write_output(out, log_path, flight, al: Aligned, r, d_min, h_min, force: boo
     from .logs import LogWriter
     from .pose import rotation_from_quaternion
 
-    u_out = r.u
-    if flight.cmd_frame == "body":
-        u_out = np.einsum("kji,kj->ki", rotation_from_quaternion(al.quat_wxyz), r.u)
+    def u_out(b: slice) -> np.ndarray:  # the safe command in the input command's frame
+        if flight.cmd_frame != "body":
+            return r.u[b]
+        return np.einsum("kji,kj->ki", rotation_from_quaternion(al.quat_wxyz[b]), r.u[b])
+
     names = {int(s): s.name for s in FilterStatus}
     G = len(al.gate_ids)
     # 1 MiB chunks, mcap's default: a replayed log is large, and each chunk costs some Python
@@ -410,7 +452,7 @@ def write_output(out, log_path, flight, al: Aligned, r, d_min, h_min, force: boo
         k = len(al.time_ns)
         blocks = [slice(a, min(a + _WRITE_BLOCK, k)) for a in range(0, k, _WRITE_BLOCK)]
         for b in blocks:
-            w.write_safe_commands(al.time_ns[b], u_out[b], flight.cmd_frame, like=flight.command_channel)
+            w.write_safe_commands(al.time_ns[b], u_out(b), flight.cmd_frame, like=flight.command_channel)
         status = np.array([names.get(i, str(i)) for i in range(-128, 128)], dtype=str)
         for b in blocks:
             w.write_diagnostics_batch(
