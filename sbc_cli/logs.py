@@ -1164,6 +1164,89 @@ class _JsonFields:
         return self._strings[self.slot_of[path]][0]
 
 
+def _flat_layout(schema_name: str, schema_text: str) -> tuple | None:
+    """The CDR layout of a ROS 2 message definition: its fields expanded to primitives, as
+    (path, type, is array, array size) tuples, or None if it cannot be parsed."""
+    try:
+        from mcap_ros2._dynamic import TimeDefinition, _for_each_msgdef
+
+        defs = {"builtin_interfaces/Time": TimeDefinition, "builtin_interfaces/Duration": TimeDefinition}
+
+        def keep(name, short, msgdef):
+            defs[name] = defs[short] = msgdef
+
+        _for_each_msgdef(schema_name, schema_text, keep)
+        out: list[tuple] = []
+
+        def expand(msgdef, prefix: str, depth: int) -> None:
+            if depth > 16:
+                raise ValueError("too deep")
+            for f in msgdef.fields:
+                t = f.type
+                if t.is_primitive_type():
+                    out.append((prefix + f.name, t.type, t.is_array, t.array_size, t.is_upper_bound))
+                    continue
+                if t.is_array:
+                    raise ValueError("arrays of messages: not a fixed layout")
+                expand(defs[f"{t.pkg_name}/{t.type}"], prefix + f.name + ".", depth + 1)
+
+        expand(defs[schema_name], "", 0)
+        return tuple(out)
+    except Exception:  # noqa: BLE001 - anything unusual: the reference decoder decides
+        return None
+
+
+@cache
+def _standard_layout(kind: str) -> tuple | None:
+    return _flat_layout(kind, ROS2_MSGDEFS[kind])
+
+
+def _cdr_rows(kind: str, role: str, buf, starts, ends):
+    """Rows of the fast row functions for ROS 2 messages of the standard layout, read by the
+    kernels of _cdr_kernels: (rows (n, W), (frame names, (n,) index) or None, ok (n,))."""
+    from . import _cdr_kernels as C
+
+    n = len(starts)
+    nan = math.nan
+    if kind == "nav_msgs/msg/Odometry":
+        pose, twist, frame, child, _, ok = C.odometry(buf, starts, ends)
+        if role == "pose":
+            return pose, None, ok
+        # the twist of an Odometry message is expressed in child_frame_id (or the header's)
+        names = C.strings_of(buf, child)
+        parents = C.strings_of(buf, frame)
+        names = [c or f for c, f in zip(names, parents)]
+        rows, where = twist[:, :3], "Odometry twist"
+    elif kind == "geometry_msgs/msg/TwistStamped":
+        values, frame, _, ok = C.twist_stamped(buf, starts, ends)
+        names, rows, where = C.strings_of(buf, frame), values[:, :3], "TwistStamped"
+    else:  # PoseStamped
+        values, frame, _, ok = C.pose_stamped(buf, starts, ends)
+        if role == "pose":
+            return values, None, ok
+        names = C.strings_of(buf, frame)
+        gate = {}
+        for name in set(names):
+            match = _GATE_FRAME_RE.match(name)
+            gate[name] = (int(match.group(2)), match.group(1)) if match else None
+        ids = np.array([gate[m][0] if gate[m] else -1 for m in names], dtype=np.float64)
+        good = np.array([gate[m] is not None for m in names], dtype=bool) if n else np.zeros(0, bool)
+        frames = sorted({g[1] for g in gate.values() if g})
+        code = {f: i for i, f in enumerate(frames)}
+        index = np.array([code[gate[m][1]] if gate[m] else -1 for m in names], dtype=np.int64)
+        rows = np.column_stack([ids, values, np.full((n, 4), nan)]) if n else np.empty((0, 12))
+        return rows, (tuple(frames), index), ok & good
+    kinds = {}
+    for name in set(names):
+        try:
+            kinds[name] = _frame_of_command(name, where)
+        except ValueError:
+            kinds[name] = None  # the slow path words the error
+    frames = ("world", "body")
+    index = np.array([frames.index(kinds[m]) if kinds[m] else -1 for m in names], dtype=np.int64)
+    return np.ascontiguousarray(rows), (frames, index), ok & (index >= 0)
+
+
 _XYZ = ("x", "y", "z")
 _XYZW = ("x", "y", "z", "w")
 
@@ -1386,6 +1469,23 @@ def read_log(
             path,
         )
 
+    cdr_ok: dict[int, bool] = {}  # channel id -> its ROS 2 schema has the standard layout
+
+    def cdr_standard(channel_id: int, kind: str) -> bool:
+        known = cdr_ok.get(channel_id)
+        if known is None:
+            channel = state.channels[channel_id]
+            schema = state.schemas.get(channel.schema_id)
+            known = (
+                channel.message_encoding == "cdr"
+                and schema is not None
+                and kind in ROS2_MSGDEFS
+                and _standard_layout(kind) is not None
+                and _flat_layout(schema.name, schema.data.decode("utf-8", "replace")) == _standard_layout(kind)
+            )
+            cdr_ok[channel_id] = known
+        return known
+
     def columns(batch: _Columns) -> bool:
         """Read a batch of messages channel by channel; False: read it message by message."""
         chan = batch.channel
@@ -1427,6 +1527,8 @@ def read_log(
             frames = None
             if kind in ("foxglove.PoseInFrame", "sbc.VelocityCommand", "sbc.GateEstimate"):
                 rows, frames, ok = _json_rows(kind, batch.buf, starts, ends)
+            elif role != "truth" and cdr_standard(int(batch.channel[sel[0]]), kind):
+                rows, frames, ok = _cdr_rows(kind, role, batch.buf, starts, ends)
             else:
                 rows, ok = np.zeros((m, _ROW_WIDTH[role])), np.zeros(m, bool)
             if role == "truth":  # several rows per message: one by one
@@ -1471,6 +1573,7 @@ def read_log(
         if state.generation != generation:  # channels (re)defined: look them up again
             routes.clear()
             checked.clear()  # an id may now name another topic, with another schema
+            cdr_ok.clear()
             generation = state.generation
         if type(batch) is _Columns:
             if columns(batch):

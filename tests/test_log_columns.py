@@ -1237,3 +1237,69 @@ def test_channel_redefined_onto_another_role(tmp_path, case):
     dimensions ... size 3 and ... size 7")."""
     path = _redefined_log(tmp_path / "log.mcap", case)
     both(path)
+
+
+# --------------------------------------------------------------------------- ROS 2 kernels
+
+
+def _odometry_like() -> logs.ChannelInfo:
+    kind = "nav_msgs/msg/Odometry"
+    return logs.ChannelInfo(0, CMD, "cdr", kind, "ros2msg", logs.ROS2_MSGDEFS[kind].encode(), {})
+
+
+@pytest.mark.parametrize("pose_type", ["geometry_msgs/msg/PoseStamped", "nav_msgs/msg/Odometry"])
+@pytest.mark.parametrize("odometry_cmd", [False, True])
+def test_ros2_kernels_match_the_decoder(tmp_path, monkeypatch, pose_type, odometry_cmd):
+    """Standard ROS 2 layouts are read by the CDR kernels; the rows, frames, skips and errors
+    are those of mcap_ros2's decoder read message by message."""
+    calls = []
+    real = logs._cdr_rows
+    monkeypatch.setattr(logs, "_cdr_rows", lambda *a: calls.append(a[:2]) or real(*a))
+    rng = random.Random(7)
+    path = tmp_path / "ros.mcap"
+    like = _odometry_like() if odometry_cmd else None
+    with LogWriter(path, "ros2", force=True, chunk_size=700) as w:
+        w.write_gate_error_bounds((0.2, 0.2, 0.1), 5.0)
+        for k in range(60):
+            t = T0 + k * DT
+            w.write_pose(t, [rng.uniform(-5, 5) for _ in range(3)], (0.1, 0.2, 0.3, 0.9), ros2_type=pose_type)
+            w.write_gate_estimate(t, k % 3 + 10 * (k % 7 == 3), (3, 0, 1), (0, 0, 0.1, 1), "drone")
+            w.write_command(t + 1, [rng.uniform(-1, 1) for _ in range(3)], "body", like=like)
+        # odd frames, for the fallback to word: not a gate frame, not a command frame
+        t = T0 + 60 * DT
+        pose = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+        w.write_ros2(GATE, "geometry_msgs/msg/PoseStamped",
+                     {"header": {"stamp": {"sec": 1, "nanosec": 0}, "frame_id": "camera/gate_x"}, "pose": pose}, t)  # fmt: skip
+    log, exc = both(path)
+    assert exc is None, exc
+    assert len(log.cmd_time_ns) == 60 and log.skipped == {GATE: 1}
+    assert set(log.gate_id.tolist()) == {0, 1, 2, 10, 11, 12} and log.gate_frame == "drone"
+    assert np.isfinite(log.gate_translation_bound_m).all()  # from the metadata record
+    roles = {role for _, role in calls}
+    assert {"pose", "command", "gate"} <= roles
+
+
+def test_ros2_kernels_skip_other_layouts(tmp_path, monkeypatch):
+    """A PoseStamped whose definition differs from the standard one (an extra field) is
+    decoded by mcap_ros2, message by message."""
+    calls = []
+    real = logs._cdr_rows
+    monkeypatch.setattr(logs, "_cdr_rows", lambda *a: calls.append(a[1]) or real(*a))
+    custom = logs.ROS2_MSGDEFS["geometry_msgs/msg/PoseStamped"].replace(
+        "std_msgs/Header header\nPose pose\n", "std_msgs/Header header\nfloat64 quality\nPose pose\n", 1
+    )
+    path = tmp_path / "custom.mcap"
+    with LogWriter(path, "ros2", force=True) as w:
+        for k in range(20):
+            t = T0 + k * DT
+            pose = {"position": {"x": float(k), "y": 0.5, "z": 2.0},
+                    "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}  # fmt: skip
+            w.write_ros2(POSE, "geometry_msgs/msg/PoseStamped",
+                         {"header": {"stamp": {"sec": 1, "nanosec": k}, "frame_id": "map"}, "quality": 0.25,
+                          "pose": pose}, t, custom)  # fmt: skip
+            w.write_command(t + 1, (1.0, 0.0, 0.0), "body")
+            w.write_gate_estimate(t, 0, (3, 0, 1), (0, 0, 0, 1), "drone")
+    log, exc = both(path)
+    assert exc is None, exc
+    np.testing.assert_array_equal(log.pose_position_m[:, 0], np.arange(20.0))
+    assert "pose" not in calls and "command" in calls
