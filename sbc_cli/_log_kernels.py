@@ -16,6 +16,9 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from ._json_numbers import parse_int, parse_number
 
@@ -449,23 +452,30 @@ def _put_head(out, p, length, channel, sequence, log_time, publish_time):
     _put_u64(out, p + 23, publish_time)
 
 
+@intrinsic
+def _memcpy(typingctx, dst, dst_off, src, src_off, n):
+    """memcpy(&dst[dst_off], &src[src_off], n) on two uint8 arrays (no view is made, no check)."""
+    sig = types.void(dst, dst_off, src, src_off, n)
+
+    def codegen(context, builder, signature, args):
+        d, d_off, s_, s_off, k = args
+        dst_array = context.make_array(signature.args[0])(context, builder, d)
+        src_array = context.make_array(signature.args[2])(context, builder, s_)
+        cgutils.raw_memcpy(
+            builder, builder.gep(dst_array.data, [d_off]), builder.gep(src_array.data, [s_off]), k, 1
+        )
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
 @numba.njit(cache=True, _nrt=False, inline="always")
 def _copy(out, p, src, a, b):
-    # a byte loop, not a slice assignment: numba makes (and refcounts) a view per slice;
-    # unsigned indexes, so that numba adds no negative-index wraparound (twice as fast)
-    up, ua = np.uint64(p), np.uint64(a)
-    for k in range(np.uint64(b - a)):
-        out[up + k] = src[ua + k]
+    """Copy ``src[a:b]`` to ``out[p:]``; return the end in ``out``. The callers size ``out``
+    exactly (there is no bounds check, as in any numba indexing). A slice assignment would
+    make, and refcount, a view per copy; a byte loop is twice as slow as memcpy."""
+    _memcpy(out, p, src, a, b - a)
     return p + b - a
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _copy_any(out, p, src, a, b):
-    """:func:`_copy`, with memcpy (a slice assignment) for long runs, where it pays for the view."""
-    if b - a > 48:
-        out[p : p + b - a] = src[a:b]
-        return p + b - a
-    return _copy(out, p, src, a, b)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -503,10 +513,7 @@ def gather_records(src, rec_start, rec_len, channel):
         p = rec[i]
         a = rec_start[i]
         m = rec_len[i]
-        if m > 256:  # long: memcpy pays for the view
-            out[p : p + m] = src[a : a + m]
-        else:
-            _copy(out, p, src, a, a + m)
+        _copy(out, p, src, a, a + m)
         out[p + 9] = np.uint8(channel[i] & 0xFF)
         out[p + 10] = np.uint8((channel[i] >> 8) & 0xFF)
     return out, rec
@@ -538,7 +545,7 @@ def render_records(pieces, piece_off, table, table_off, index, channel, sequence
         _put_head(out, p, rec[i + 1] - p - 9, channel[i], sequence[i], log_time[i], publish_time[i])
         p += 31
         for s in range(S + 1):
-            p = _copy_any(out, p, pieces, piece_off[s], piece_off[s + 1])
+            p = _copy(out, p, pieces, piece_off[s], piece_off[s + 1])
             if s < S:
                 j = index[s, i]
                 p = _copy(out, p, table, table_off[j], table_off[j + 1])

@@ -2322,7 +2322,9 @@ class _McapWriter:
             # mcap closes a chunk right after the message that takes it past chunk_size
             limit = self._chunk_size - base + int(offsets[s])
             e = min(int(np.searchsorted(offsets[s + 1 :], limit, side="right")) + s + 1, n)
-            self._chunk += memoryview(records[offsets[s] : offsets[e]])
+            whole = base == 0 and int(offsets[e]) > limit  # these records are a chunk by themselves
+            if not whole:
+                self._chunk += memoryview(records[offsets[s] : offsets[e]])
             times = log_times[s:e]
             lo, hi = int(times.min()), int(times.max())
             if self._chunk_messages == 0 or lo < self._chunk_start:
@@ -2348,16 +2350,19 @@ class _McapWriter:
                 counts[cid] = counts.get(cid, 0) + (e - s)
             else:
                 self._index_by_channel(channel_ids[s:e], times, at)
-            if int(offsets[e]) > limit:
+            if whole:  # compressed from the caller's buffer, without a copy
+                self._finish_chunk(memoryview(records[offsets[s] : offsets[e]]))
+            elif int(offsets[e]) > limit:
                 self._finish_chunk()
             s = e
 
-    def _finish_chunk(self) -> None:
+    def _finish_chunk(self, records=None) -> None:
         """Close the chunk being built: compressed (and its CRC taken) in a worker thread,
-        written in order as the workers finish (:meth:`_drain`)."""
+        written in order as the workers finish (:meth:`_drain`). ``records``: the chunk's
+        records, when they were not copied into the chunk buffer (which is then empty)."""
         if self._chunk_messages == 0:
             return
-        data = bytes(self._chunk)
+        data = bytes(self._chunk) if records is None else records
         job = (data, self._chunk_start, self._chunk_end, self._chunk_index)
         if self._pool is None and len(data) >= 1 << 16:
             from concurrent.futures import ThreadPoolExecutor
