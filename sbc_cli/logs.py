@@ -322,6 +322,8 @@ class _ScanState:
     problems: list[str] = field(default_factory=list)
     unknown_channel: int = 0
     generation: int = 0  # bumped whenever a schema or channel is filed
+    known: Any = None  # (65536,) bool: the channel ids defined, as of known_generation
+    known_generation: int = -1
 
     def stop(self, offset: int, reason: str) -> None:
         self.stopped = f"read {self.messages} messages, stopped at byte offset {offset}: {reason}"
@@ -513,6 +515,16 @@ class _Columns:
             zip(self.channel.tolist(), self.log_time.tolist(), self.payloads(),
                 self.publish_time.tolist(), self.sequence.tolist())
         )  # fmt: skip
+
+
+def _first_seen(ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct values of ``ids`` (n,) (channel ids, < 65536) in the order they first
+    appear, and where: what ``np.unique(ids, return_index=True)`` sorted by index gives,
+    without sorting the n ids."""
+    present = np.flatnonzero(np.bincount(ids)) if len(ids) else np.zeros(0, np.int64)
+    first = np.array([int(np.argmax(ids == v)) for v in present.tolist()], dtype=np.int64)
+    order = np.argsort(first, kind="stable")
+    return present[order], first[order]
 
 
 def _tiles(c: _Columns) -> bool:
@@ -717,7 +729,11 @@ def _file_records(records: list, state: _ScanState) -> Iterator[list]:
                 state.messages += len(batch)
                 yield batch
                 batch = []
-            known = np.isin(record.channel, np.fromiter(channels, np.int64, len(channels)))
+            if state.known_generation != state.generation:  # channel ids are uint16
+                state.known = np.zeros(65536, bool)
+                state.known[np.fromiter(channels, np.int64, len(channels))] = True
+                state.known_generation = state.generation
+            known = state.known[record.channel]
             if not known.all():
                 state.unknown_channel += int(len(known) - known.sum())
                 record = record.take(known)
@@ -1489,9 +1505,9 @@ def read_log(
     def columns(batch: _Columns) -> bool:
         """Read a batch of messages channel by channel; False: read it message by message."""
         chan = batch.channel
-        ids, first = np.unique(chan, return_index=True)
+        ids, first = _first_seen(chan)
         plan, errors, topics_of = [], [], set()
-        for k in np.argsort(first).tolist():  # channels in the order of their first message
+        for k in range(len(ids)):  # channels in the order of their first message
             cid = int(ids[k])
             r = routes.get(cid)
             if r is None:
@@ -2294,9 +2310,9 @@ class _McapWriter:
         pairs = np.empty((len(c), 2), dtype=np.uint64)  # native, as array("Q")
         pairs[:, 0] = times
         pairs[:, 1] = offsets
-        channels, first = np.unique(c, return_index=True)
+        channels, _ = _first_seen(c)
         counts = self._channel_message_counts
-        for channel_id in channels[np.argsort(first)].tolist():  # in order of first message
+        for channel_id in channels.tolist():  # in order of first message
             mine = c == channel_id
             index = self._chunk_index.get(channel_id)
             if index is None:
@@ -2780,9 +2796,9 @@ class LogWriter:
         with the channel id of the output; new channels registered at their first message."""
         from ._log_kernels import gather_records
 
-        ids, first = np.unique(batch.channel, return_index=True)
+        ids, first = _first_seen(batch.channel)
         cuts = [0]
-        for k in np.argsort(first).tolist():
+        for k in range(len(ids)):
             cid = int(ids[k])
             if cid not in out_of:
                 cuts.append(int(first[k]))
