@@ -28,6 +28,7 @@ __all__ = [
     "KIND_NUMBER",
     "KIND_OBJECT",
     "KIND_STRING",
+    "format_ints",
     "gather_records",
     "json_extract",
     "json_numbers",
