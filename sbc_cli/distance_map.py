@@ -70,7 +70,10 @@ class DistanceMap:
         self.gradient = np.ascontiguousarray(data.gradient, dtype=np.float32)
         self._origin = np.asarray(self.grid.origin_m)
         self._res = np.asarray(self.grid.resolution_m)
-        self._n = np.asarray(self.grid.shape)
+        self._n = np.asarray(self.grid.shape, dtype=np.int64)
+        self._upper = np.asarray(self.grid.upper_m, dtype=np.float64)
+        self._dflat = self.distance.reshape(-1)
+        self._gflat = self.gradient.reshape(-1, 3)
         d = self.distance
         boundary = np.concatenate(
             [d[[0, -1]].ravel(), d[:, [0, -1]].ravel(), d[:, :, [0, -1]].ravel()]
@@ -104,52 +107,14 @@ class DistanceMap:
 
     def sample(self, points, certified: bool = True) -> MapSample:
         """Distance, gradient and collision flag at ``points`` (..., 3) in the gate frame (m)."""
+        from ._distance_kernels import sample_map
+
         p = np.asarray(points, dtype=np.float64)
         shape = p.shape[:-1]
-        p = p.reshape(-1, 3)
-        nan = ~np.all(np.isfinite(p), axis=1)
-        p = np.where(nan[:, None], 0.0, p)  # NaN points are answered as collisions below
-        f = (p - self._origin) / self._res
-        lo = np.asarray(self.grid.origin_m)
-        hi = self.grid.upper_m
-        in_map = np.all((p >= lo) & (p <= hi), axis=1)
-        i0 = np.clip(np.floor(f).astype(np.int64), 0, self._n - 2)
-        w = np.clip(f - i0, 0.0, 1.0)  # (n, 3)
-        ny, nz = self._n[1], self._n[2]
-        base = (i0[:, 0] * ny + i0[:, 1]) * nz + i0[:, 2]
-        dflat = self.distance.reshape(-1)
-        gflat = self.gradient.reshape(-1, 3)
-        est = np.zeros(len(p))
-        grad = np.zeros((len(p), 3))
-        lower = np.zeros(len(p))
-        q = np.clip(p, lo, hi)  # the box point nearest to p
-        for cx in (0, 1):
-            for cy in (0, 1):
-                for cz in (0, 1):
-                    idx = base + (cx * ny + cy) * nz + cz
-                    wt = (w[:, 0] if cx else 1 - w[:, 0]) * (w[:, 1] if cy else 1 - w[:, 1])
-                    wt = wt * (w[:, 2] if cz else 1 - w[:, 2])
-                    dc = dflat[idx].astype(np.float64)
-                    est += wt * dc
-                    grad += wt[:, None] * gflat[idx]
-                    node = self._origin + (i0 + (cx, cy, cz)) * self._res
-                    lower += wt * (dc - np.linalg.norm(q - node, axis=1) - _storage_eps(dc))
-        gn = np.linalg.norm(grad, axis=1)
-        grad = np.where(gn[:, None] > 1e-6, grad / np.maximum(gn, 1e-300)[:, None], 0.0)
-        # outside the box: distance to the box plus the boundary bound
-        out = ~in_map
-        if np.any(out):
-            off = p[out] - q[out]
-            dist_box = np.linalg.norm(off, axis=1)
-            lower[out] = dist_box + self.boundary_lower_m
-            est[out] = np.maximum(est[out], 0.0) + dist_box
-            grad[out] = off / np.maximum(dist_box, 1e-300)[:, None]
-        collision = (est < 0) & in_map | nan
-        value = np.maximum(lower, 0.0) if certified else np.maximum(est, 0.0)
-        if not certified:
-            value[out] = lower[out]  # outside the box only the bound is known
-        value = np.where(collision, -1.0, value)
-        grad[nan] = 0.0
+        value, grad, collision, in_map = sample_map(
+            np.ascontiguousarray(p.reshape(-1, 3)), self._origin, self._res, self._n,
+            self._upper, self._dflat, self._gflat, bool(certified), float(self.boundary_lower_m),
+        )  # fmt: skip
         return MapSample(
             value.reshape(shape), grad.reshape(*shape, 3), collision.reshape(shape), in_map.reshape(shape)
         )
