@@ -1331,6 +1331,8 @@ class _Topic:
 
 
 _ROW_WIDTH = {"pose": 7, "command": 3, "gate": 12, "truth": 8}
+# roles whose messages may share a time (several gates at once); the others strictly increase
+_SAME_TIME_ROLES = ("gate", "truth")
 
 
 def _fmt_ns(ns: int) -> str:
@@ -1472,18 +1474,21 @@ def read_log(
         if before and acc.last_time > int(times[0]):
             return 0  # also when the last time is past int64 (read message by message)
         d = np.diff(np.concatenate([[acc.last_time], times]) if before else times)
-        bad = (d < 0) if role in ("gate", "truth") else (d <= 0)
+        bad = (d < 0) if role in _SAME_TIME_ROLES else (d <= 0)
         if not bad.any():
             return -1
         return int(np.argmax(bad)) + (0 if before else 1)  # d[j] compares message j (+1)
 
-    def raise_time_error(acc, i: int, times: np.ndarray) -> None:
-        previous = int(times[i - 1]) if i > 0 else acc.last_time
-        raise LogError(
-            f"time does not increase on {acc.topic}: message {acc.count + i} at "
-            f"{_fmt_ns(int(times[i]))} follows message {acc.count + i - 1} at {_fmt_ns(previous)}",
+    def order_error(acc, index: int, time_ns: int, previous: int) -> LogError:
+        return LogError(
+            f"time does not increase on {acc.topic}: message {index} at "
+            f"{_fmt_ns(time_ns)} follows message {index - 1} at {_fmt_ns(previous)}",
             path,
         )
+
+    def raise_time_error(acc, i: int, times: np.ndarray) -> None:
+        previous = int(times[i - 1]) if i > 0 else acc.last_time
+        raise order_error(acc, acc.count + i, int(times[i]), previous)
 
     cdr_ok: dict[int, bool] = {}  # channel id -> its ROS 2 schema has the standard layout
 
@@ -1606,13 +1611,9 @@ def read_log(
             # time order is checked on every message, readable or not
             previous = acc.last_time
             if previous is not None and (
-                log_time < previous or (log_time == previous and role != "gate" and role != "truth")
+                log_time < previous or (log_time == previous and role not in _SAME_TIME_ROLES)
             ):
-                raise LogError(
-                    f"time does not increase on {acc.topic}: message {acc.count - 1} at "
-                    f"{_fmt_ns(log_time)} follows message {acc.count - 2} at {_fmt_ns(previous)}",
-                    path,
-                )
+                raise order_error(acc, acc.count - 1, log_time, previous)
             acc.last_time = log_time
             new, frame, why = take(role, kind, decode, fast, slow, data)
             if why is not None:
@@ -1912,20 +1913,27 @@ def _table_texts(entries: list[str], index) -> _Texts:
     return _Texts(np.frombuffer(b"".join(raw) or b"\0", np.uint8), off, np.asarray(index, np.int64))
 
 
-def _float_texts(values, null: bool = False) -> _Texts:
-    """``float.__repr__`` of each value (k,) (``null`` for the non-finite ones if ``null``),
-    each run of identical values (same bits) rendered once."""
-    from ._json_numbers import format_floats
-
+def _runs(values) -> tuple[np.ndarray, np.ndarray]:
+    """(first value of each run of identical values (same bits), run of each value) of a
+    float column (k,): logs repeat values a lot (hover, constants, zeros)."""
     c = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
     if not len(c):
-        return _Texts(np.zeros(1, np.uint8), np.zeros(1, np.int64), np.zeros(0, np.int64))
+        return c, np.zeros(0, np.int64)
     bits = c.view(np.int64)
     new = np.empty(len(c), bool)
     new[0] = True
     np.not_equal(bits[1:], bits[:-1], out=new[1:])
-    run = np.cumsum(new) - 1
-    firsts = c[new]
+    return c[new], np.cumsum(new) - 1
+
+
+def _float_texts(values, null: bool = False) -> _Texts:
+    """``float.__repr__`` of each value (k,) (``null`` for the non-finite ones if ``null``),
+    each run of identical values rendered once."""
+    from ._json_numbers import format_floats
+
+    firsts, run = _runs(values)
+    if not len(run):
+        return _Texts(np.zeros(1, np.uint8), np.zeros(1, np.int64), run)
     finite = np.isfinite(firsts)
     if finite.all():
         text, off = format_floats(firsts)
@@ -1942,14 +1950,8 @@ def _float_texts(values, null: bool = False) -> _Texts:
 
 def _str_texts(values, render) -> _Texts:
     """``render(v)`` per value (k,), once per run of identical values."""
-    c = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
-    if not len(c):
-        return _table_texts([], np.zeros(0, np.int64))
-    bits = c.view(np.int64)
-    new = np.empty(len(c), bool)
-    new[0] = True
-    np.not_equal(bits[1:], bits[:-1], out=new[1:])
-    return _table_texts([render(v) for v in c[new].tolist()], np.cumsum(new) - 1)
+    firsts, run = _runs(values)
+    return _table_texts([render(v) for v in firsts.tolist()], run)
 
 
 _FIELD = re.compile(r"%([%sdr])")
