@@ -43,6 +43,8 @@ from numba import njit
 from numba import types as nbtypes
 from numba.typed import Dict
 
+from ._log_kernels import _same  # byte-span equality, shared with the JSON kernels
+
 __all__ = ["pose_stamped", "twist_stamped", "odometry", "strings_of"]
 
 
@@ -289,15 +291,9 @@ def _intern(buf, spans):
         s, e = spans[i, 0], spans[i, 1]
         if prev >= 0:  # runs of one frame id are the common case: compare with the last one
             ps, pe = spans[reps[prev], 0], spans[reps[prev], 1]
-            if pe - ps == e - s:
-                same = True
-                for k in range(e - s):
-                    if buf[ps + k] != buf[s + k]:
-                        same = False
-                        break
-                if same:
-                    ids[i] = prev
-                    continue
+            if pe - ps == e - s and _same(buf, ps, buf, s, e - s):
+                ids[i] = prev
+                continue
         h = np.uint64(14695981039346656037)  # FNV-1a
         for p in range(s, e):
             h = (h ^ np.uint64(buf[p])) * np.uint64(1099511628211)
@@ -306,15 +302,9 @@ def _intern(buf, spans):
         while key in table:  # open addressing on the key: step past collisions
             r = table[key]
             rs, re_ = spans[reps[r], 0], spans[reps[r], 1]
-            if re_ - rs == e - s:
-                same = True
-                for k in range(e - s):
-                    if buf[rs + k] != buf[s + k]:
-                        same = False
-                        break
-                if same:
-                    found = r
-                    break
+            if re_ - rs == e - s and _same(buf, rs, buf, s, e - s):
+                found = r
+                break
             key += 1
         if found < 0:
             found = m

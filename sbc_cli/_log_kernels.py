@@ -224,6 +224,7 @@ def _literal(buf, pos, end, word):
 
 @numba.njit(cache=True, _nrt=False)
 def _same(a, a0, b, b0, n):
+    """``a[a0:a0 + n] == b[b0:b0 + n]`` (bytes), without views."""
     for k in range(n):
         if a[a0 + k] != b[b0 + k]:
             return False
@@ -608,14 +609,7 @@ def match_strings(buf, span, table, table_off):
         a, b = span[i, 0], span[i, 1]
         for j in range(table_off.shape[0] - 1):
             p, q = table_off[j], table_off[j + 1]
-            if q - p != b - a:
-                continue
-            same = True
-            for k in range(b - a):
-                if buf[a + k] != table[p + k]:
-                    same = False
-                    break
-            if same:
+            if q - p == b - a and _same(table, p, buf, a, b - a):
                 out[i] = j
                 break
     return out
