@@ -325,6 +325,30 @@ class SafetyFilter:
         -------
         FilterResult
         """
+        blocks = self.filter_blocks(position_world, u_nominal_world, gate_poses, active)  # checks
+        N, G = np.shape(position_world)[0], len(gate_poses)
+        if N <= _BLOCK_STATES:
+            return next(blocks)[1]
+        out = FilterResult(
+            u=np.empty((N, 3)), modified=np.empty(N, bool), feasible=np.empty(N, bool),
+            status=np.empty(N, np.int8), margin=np.empty(N), d=np.empty((N, G)),
+            grad=np.empty((N, G, 3)), h=np.empty((N, G)),
+        )  # fmt: skip
+        for b, part in blocks:
+            for whole, piece in zip(out, part, strict=True):
+                whole[b] = piece
+        return out
+
+    def filter_blocks(self, position_world, u_nominal_world, gate_poses: Sequence[GatePose], active=None):
+        """:meth:`filter` block by block: yields ``(slice of states, FilterResult of them)``
+        for consecutive blocks of at most 65,536 states (one block for N <= 65,536).
+
+        Every state is filtered on its own, so the blocks change nothing but the size of
+        the temporaries, which stay small and are reused (on some machines first-touch page
+        faults on fresh whole-log temporaries cost more than the arithmetic); a caller that
+        only reduces the results (a replay) never holds the per-gate arrays of all states.
+        The arguments are those of :meth:`filter`, and are checked before the first block.
+        """
         x = np.asarray(position_world, dtype=float)
         u0 = np.asarray(u_nominal_world, dtype=float)
         if x.ndim != 2 or x.shape[1] != 3:
@@ -340,16 +364,13 @@ class SafetyFilter:
                 raise InputError(f"active must have shape {(N, G)}, got {act.shape}")
         else:
             act = np.ones((N, G), dtype=bool)
+        return self._blocks(x, u0, gate_poses, act)
+
+    def _blocks(self, x, u0, gate_poses, act):
+        N, G = act.shape
         if N <= _BLOCK_STATES:
-            return self._filter(x, u0, gate_poses, act)
-        # Block by block: every state is filtered on its own, and the temporaries of a block
-        # stay small and are reused (on some machines first-touch page faults on fresh
-        # whole-log temporaries cost more than the arithmetic).
-        out = FilterResult(
-            u=np.empty((N, 3)), modified=np.empty(N, bool), feasible=np.empty(N, bool),
-            status=np.empty(N, np.int8), margin=np.empty(N), d=np.empty((N, G)),
-            grad=np.empty((N, G, 3)), h=np.empty((N, G)),
-        )  # fmt: skip
+            yield slice(0, N), self._filter(x, u0, gate_poses, act)
+            return
         sparse = [p.batch_shape not in ((), (N,)) for p in gate_poses]
         first = np.zeros(G, np.int64)  # per sparse pose: its entry for the block's first state
         for a in range(0, N, _BLOCK_STATES):
@@ -362,10 +383,7 @@ class SafetyFilter:
                     first[j] += n_j
                 else:
                     poses.append(p if p.batch_shape == () else p[a:b])
-            part = self._filter(x[a:b], u0[a:b], poses, act[a:b])
-            for whole, piece in zip(out, part, strict=True):
-                whole[a:b] = piece
-        return out
+            yield slice(a, b), self._filter(x[a:b], u0[a:b], poses, act[a:b])
 
     def _filter(self, x, u0, gate_poses, act) -> FilterResult:
         """:meth:`filter` of validated arrays."""

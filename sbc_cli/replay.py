@@ -365,9 +365,6 @@ def replay_log(
     return rep
 
 
-_FILTER_BLOCK = 1 << 16  # steps filtered at once by replay_log
-
-
 def _filter_steps(filt, al: Aligned):
     """The filter over the whole log, block by block, keeping what the replay reports.
 
@@ -384,20 +381,14 @@ def _filter_steps(filt, al: Aligned):
     modified, feasible = np.empty(k, bool), np.empty(k, bool)
     d_min, h_min = np.empty(k), np.empty(k)
     in_view, bound, closest = np.zeros(G, np.int64), np.zeros(G, np.int64), np.full(G, np.inf)
-    poses = active_poses(al)
-    first = np.zeros(G, np.int64)  # each gate's pose entry at the block's first step
-    for a in range(0, k, _FILTER_BLOCK):
-        b = min(a + _FILTER_BLOCK, k)
-        act = al.gate_active[a:b]
-        counts = act.sum(axis=0)
-        block_poses = [p[first[j] : first[j] + counts[j]] for j, p in enumerate(poses)]
-        first += counts
-        r = filt.filter(al.position_m[a:b], al.u_nominal_world[a:b], block_poses, active=act)
-        u[a:b], status[a:b], margin[a:b] = r.u, r.status, r.margin
-        modified[a:b], feasible[a:b] = r.modified, r.feasible
-        d_min[a:b], h_min[a:b] = _minima(act, r)
+    blocks = filt.filter_blocks(al.position_m, al.u_nominal_world, active_poses(al), active=al.gate_active)
+    for b, r in blocks:
+        act = al.gate_active[b]
+        u[b], status[b], margin[b] = r.u, r.status, r.margin
+        modified[b], feasible[b] = r.modified, r.feasible
+        d_min[b], h_min[b] = _minima(act, r)
         binding = _binding_rows(r, act, filt.config)
-        in_view += counts
+        in_view += act.sum(axis=0)
         bound += (r.modified[:, None] & binding).sum(axis=0)
         with np.errstate(invalid="ignore"):
             d = np.where(act & ~np.isnan(r.d), np.maximum(r.d, 0.0), np.inf)
