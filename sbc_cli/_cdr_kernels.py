@@ -135,6 +135,30 @@ def _floats(buf, p, le, bits, i, col, count):
 
 # --------------------------------------------------------------------------- kernels
 @njit(cache=True)
+def _stamped(buf, starts, ends, sec_signed, count):
+    """A std_msgs/Header, then ``count`` float64 (PoseStamped: 7, TwistStamped: 6)."""
+    n = starts.shape[0]
+    bits = np.zeros((n, count), np.uint64)
+    frame = np.zeros((n, 2), np.int64)
+    stamp = np.zeros((n, 2), np.int64)
+    ok = np.zeros(n, np.bool_)
+    for i in range(n):
+        le, base, size, o, sec, nsec, fs, fe, good = _header(buf, starts[i], ends[i], sec_signed)
+        if not good:
+            continue
+        o = (o + 7) & ~7
+        if o + 8 * count > size:
+            continue
+        _floats(buf, base + o, le, bits, i, 0, count)
+        frame[i, 0] = fs
+        frame[i, 1] = fe
+        stamp[i, 0] = sec
+        stamp[i, 1] = nsec
+        ok[i] = True
+    return bits.view(np.float64), frame, stamp, ok
+
+
+@njit(cache=True)
 def pose_stamped(buf, starts, ends, sec_signed=True):
     """Decode geometry_msgs/msg/PoseStamped payloads.
 
@@ -158,25 +182,7 @@ def pose_stamped(buf, starts, ends, sec_signed=True):
     ok : (n,) bool
         Row ``i`` equals the reference decoder's result (see the module docstring).
     """
-    n = starts.shape[0]
-    bits = np.zeros((n, 7), np.uint64)
-    frame = np.zeros((n, 2), np.int64)
-    stamp = np.zeros((n, 2), np.int64)
-    ok = np.zeros(n, np.bool_)
-    for i in range(n):
-        le, base, size, o, sec, nsec, fs, fe, good = _header(buf, starts[i], ends[i], sec_signed)
-        if not good:
-            continue
-        o = (o + 7) & ~7
-        if o + 56 > size:
-            continue
-        _floats(buf, base + o, le, bits, i, 0, 7)
-        frame[i, 0] = fs
-        frame[i, 1] = fe
-        stamp[i, 0] = sec
-        stamp[i, 1] = nsec
-        ok[i] = True
-    return bits.view(np.float64), frame, stamp, ok
+    return _stamped(buf, starts, ends, sec_signed, 7)
 
 
 @njit(cache=True)
@@ -200,25 +206,7 @@ def twist_stamped(buf, starts, ends, sec_signed=True):
         ``sec, nanosec``.
     ok : (n,) bool
     """
-    n = starts.shape[0]
-    bits = np.zeros((n, 6), np.uint64)
-    frame = np.zeros((n, 2), np.int64)
-    stamp = np.zeros((n, 2), np.int64)
-    ok = np.zeros(n, np.bool_)
-    for i in range(n):
-        le, base, size, o, sec, nsec, fs, fe, good = _header(buf, starts[i], ends[i], sec_signed)
-        if not good:
-            continue
-        o = (o + 7) & ~7
-        if o + 48 > size:
-            continue
-        _floats(buf, base + o, le, bits, i, 0, 6)
-        frame[i, 0] = fs
-        frame[i, 1] = fe
-        stamp[i, 0] = sec
-        stamp[i, 1] = nsec
-        ok[i] = True
-    return bits.view(np.float64), frame, stamp, ok
+    return _stamped(buf, starts, ends, sec_signed, 6)
 
 
 @njit(cache=True)
