@@ -217,6 +217,27 @@ def _decimal_to_double(man, exp10):
     return 0.0, False
 
 
+@njit(cache=True, _nrt=False, inline="always")
+def _digits(buf, i, end, man, nd, zrun, too_many):
+    """Take the run of digits at ``buf[i:end]`` into the mantissa ``man`` (``nd`` digits in
+    it, ``zrun`` zeros pending: they count only once a non-zero digit follows); returns
+    the updated ``(i, man, nd, zrun, too_many)``."""
+    while i < end and 48 <= buf[i] <= 57:
+        d = buf[i] - 48
+        if d == 0:
+            if nd > 0:
+                zrun += 1
+        else:
+            if nd + zrun + 1 > 19:
+                too_many = True
+            else:
+                man = man * _UINT10[zrun + 1] + np.uint64(d)
+                nd += zrun + 1
+                zrun = 0
+        i += 1
+    return i, man, nd, zrun, too_many
+
+
 @njit(cache=True, _nrt=False)
 def parse_number(buf, start, end):
     """Parse the JSON number token ``buf[start:end]`` to float64.
@@ -258,19 +279,7 @@ def parse_number(buf, start, end):
         if i < end and 48 <= buf[i] <= 57:
             return 0.0, False
     elif 49 <= c <= 57:
-        while i < end and 48 <= buf[i] <= 57:
-            d = buf[i] - 48
-            if d == 0:
-                if nd > 0:
-                    zrun += 1
-            else:
-                if nd + zrun + 1 > 19:
-                    too_many = True
-                else:
-                    man = man * _UINT10[zrun + 1] + np.uint64(d)
-                    nd += zrun + 1
-                    zrun = 0
-            i += 1
+        i, man, nd, zrun, too_many = _digits(buf, i, end, man, nd, zrun, too_many)
     else:
         return 0.0, False
     # value = man * 10**scale: pending (trailing) zeros of the integer part scale up...
@@ -278,19 +287,7 @@ def parse_number(buf, start, end):
     if i < end and buf[i] == 46:  # '.'
         i += 1
         f0 = i
-        while i < end and 48 <= buf[i] <= 57:
-            d = buf[i] - 48
-            if d == 0:
-                if nd > 0:
-                    zrun += 1
-            else:
-                if nd + zrun + 1 > 19:
-                    too_many = True
-                else:
-                    man = man * _UINT10[zrun + 1] + np.uint64(d)
-                    nd += zrun + 1
-                    zrun = 0
-            i += 1
+        i, man, nd, zrun, too_many = _digits(buf, i, end, man, nd, zrun, too_many)
         if i == f0:
             return 0.0, False
         # ...and with a fraction, int(all digits) = man * 10**zrun, value = that * 10**-frac.
