@@ -27,7 +27,6 @@ Times are integer nanoseconds (MCAP ``log_time``); quaternions are ``(x, y, z, w
 
 from __future__ import annotations
 
-import bisect
 import io
 import json
 import math
@@ -42,7 +41,6 @@ from collections import Counter, deque
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from functools import cache
-from itertools import accumulate, chain, repeat
 from importlib import resources
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -2113,10 +2111,11 @@ class _McapWriter:
 
     Chunked, chunk CRCs, message indexes, schemas and channels repeated in the summary,
     statistics, chunk / attachment / metadata indexes, summary offsets, summary CRC, no
-    data-section CRC. The difference is speed: messages are packed straight into the chunk
-    buffer with one ``struct`` call (mcap's writer builds each record field by field, some
-    5 µs a message), and :meth:`add_messages` writes a whole batch for one channel.
-    The rare records (header, schemas, channels, metadata, indexes, summary) are written
+    data-section CRC. The difference is speed: :meth:`add_block` takes message records
+    already packed in one buffer (by the kernels of ``_log_kernels``; :meth:`add_records`
+    and :meth:`add_messages` pack lists of payloads) and chunks them by slicing, and chunks
+    are compressed in two threads (mcap's writer builds each record field by field, some
+    5 µs a message; :meth:`add_message` is that, one message at a time). The rare records (header, schemas, channels, metadata, indexes, summary) are written
     with mcap's own record classes.
     """
 
@@ -2247,8 +2246,10 @@ class _McapWriter:
     def add_records(self, channel_ids, log_times, publish_times, sequences, data) -> None:
         """Messages ``i`` = (``channel_ids[i]``, ``log_times[i]``, ``publish_times[i]``,
         ``sequences[i]``, ``data[i]``), in that order: the same bytes as :meth:`add_message`
-        on each. ``channel_ids`` may be one int for all. Chunk by chunk, with no Python
-        work per message beyond packing its header."""
+        on each. ``channel_ids`` may be one int for all. Packed into one buffer and chunked
+        by :meth:`add_block`."""
+        from ._log_kernels import pack_records
+
         n = len(data)
         if not (len(log_times) == len(publish_times) == len(sequences) == n) or (
             not isinstance(channel_ids, int) and len(channel_ids) != n
@@ -2256,55 +2257,13 @@ class _McapWriter:
             raise ValueError("the message fields differ in length")
         if not n:
             return
-        log_times, publish_times, sequences = list(log_times), list(publish_times), list(sequences)
-        single = isinstance(channel_ids, int)
-        if not single:
-            channel_ids = list(channel_ids)
-        sizes = [31 + len(d) for d in data]  # record header (9) + message fields (22) + data
-        ends = list(accumulate(sizes, initial=0))  # ends[i]: bytes of the first i records
-        pack = _MESSAGE_RECORD.pack
-        s = 0
-        while s < n:
-            base = len(self._chunk)
-            # mcap closes a chunk right after the message that takes it past chunk_size
-            limit = self._chunk_size - base + ends[s]
-            e = min(bisect.bisect_right(ends, limit, s + 1), n)
-            times = log_times[s:e]
-            cids = repeat(channel_ids, e - s) if single else channel_ids[s:e]
-            heads = map(
-                pack,
-                repeat(_OP_MESSAGE, e - s),
-                [size - 9 for size in sizes[s:e]],
-                cids,
-                sequences[s:e],
-                times,
-                publish_times[s:e],
-            )
-            self._chunk += b"".join(chain.from_iterable(zip(heads, data[s:e])))
-            offsets = [end + base - ends[s] for end in ends[s:e]]
-            lo, hi = min(times), max(times)
-            if self._chunk_messages == 0 or lo < self._chunk_start:
-                self._chunk_start = lo
-            if hi > self._chunk_end:
-                self._chunk_end = hi
-            if self._message_count == 0 or lo < self._start_time:
-                self._start_time = lo
-            if hi > self._end_time:
-                self._end_time = hi
-            self._chunk_messages += e - s
-            self._message_count += e - s
-            counts = self._channel_message_counts
-            if single:
-                index = self._chunk_index.get(channel_ids)
-                if index is None:
-                    index = self._chunk_index[channel_ids] = array("Q")
-                index.extend(chain.from_iterable(zip(times, offsets)))
-                counts[channel_ids] = counts.get(channel_ids, 0) + (e - s)
-            else:
-                self._index_by_channel(channel_ids[s:e], times, offsets)
-            if ends[e] > limit:
-                self._finish_chunk()
-            s = e
+        cids = np.full(n, channel_ids, np.int64) if isinstance(channel_ids, int) else np.asarray(channel_ids, np.int64)
+        # uint64 as in the file: a time may be past int64
+        times = np.asarray(log_times, dtype=np.uint64)
+        payload, offsets = _payload_block(list(data))
+        records, rec = pack_records(payload, offsets, cids, np.asarray(sequences, np.uint64), times,
+                                    np.asarray(publish_times, dtype=np.uint64))  # fmt: skip
+        self.add_block(records, rec, cids, times)
 
     def _index_by_channel(self, cids: list[int], times: list[int], offsets: list[int]) -> None:
         """Message-index entries and counts of messages on several channels, in order."""
@@ -2332,7 +2291,7 @@ class _McapWriter:
             return
         offsets = np.asarray(offsets, dtype=np.int64)
         channel_ids = np.asarray(channel_ids, dtype=np.int64)
-        log_times = np.asarray(log_times, dtype=np.int64)
+        log_times = np.asarray(log_times, dtype=np.uint64)  # as in the file (int64 inputs fit)
         single = bool((channel_ids == channel_ids[0]).all())
         s = 0
         while s < n:
@@ -3404,13 +3363,6 @@ class LogWriter:
 
     def _add_records(self, records: tuple, head: tuple) -> None:
         self._mcap.add_block(*records, head[0], head[2])
-
-    def _add_batch(self, channel_id: int, key, times: list[int], data: list[bytes]) -> None:
-        """Messages on ``channel_id``, numbered on in sequence ``key`` (see _count)."""
-        first = self._sequence.get(key, 0)
-        self._mcap.add_messages(channel_id, times, data, first)
-        self._sequence[key] = first + len(data)
-        self.message_count += len(data)
 
 
 def _odometry(time_ns: int, frame: str, child: str, pose: dict, velocity) -> dict:
