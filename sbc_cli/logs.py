@@ -1162,20 +1162,51 @@ class _JsonFields:
 
     def extract(self, buf, starts, ends):
         """(values (n, S) float64, strings {slot: (n,) index into its names, -1 absent}, ok (n,))."""
+        values, ok, *codes = _in_two_threads(self._extract, buf, starts, ends)
+        return values, dict(zip(self._strings, codes)), ok
+
+    def _extract(self, buf, starts, ends) -> tuple:
+        # (values, ok, code of each string slot): arrays of n rows, for _in_two_threads
         from . import _log_kernels as K
 
         span, flags, ok = K.json_extract(buf, starts, ends, *self._trie)
         values, good = K.json_numbers(buf, span, flags, self._slot_kind)
         ok &= good
-        strings = {}
+        codes = []
         for slot, (_, table, off) in self._strings.items():
             code = K.match_strings(buf, np.ascontiguousarray(span[:, slot]), table, off)
             ok &= code >= 0
-            strings[slot] = code
-        return values, strings, ok
+            codes.append(code)
+        return (values, ok, *codes)
 
     def names(self, path) -> tuple[str, ...]:
         return self._strings[self.slot_of[path]][0]
+
+
+_SPLIT_MIN = 4096  # messages; below, handing half to a thread costs about what it saves
+_reader_pool = None
+
+
+def _in_two_threads(kernel, buf, starts, ends) -> tuple:
+    """``kernel(buf, starts, ends)``, a tuple of arrays with one row per message, computed for
+    the two halves of the messages at once, the second in a worker thread.
+
+    The kernels are numba ``nogil`` functions of their arguments only, so the halves do not
+    interact; the rows are the same as one call's. Reading is otherwise single-threaded
+    while the machine has two cores.
+    """
+    global _reader_pool
+    n = len(starts)
+    if n < _SPLIT_MIN:
+        return kernel(buf, starts, ends)
+    if _reader_pool is None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _reader_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sbc-read")
+    h = n // 2
+    second = _reader_pool.submit(kernel, buf, starts[h:], ends[h:])
+    first = kernel(buf, starts[:h], ends[:h])
+    return tuple(np.concatenate([a, b]) for a, b in zip(first, second.result()))
 
 
 def _flat_layout(schema_name: str, schema_text: str) -> tuple | None:
@@ -2712,12 +2743,17 @@ class LogWriter:
         topics: Iterable[str] | None = None,
         strict: bool = False,
         report: list[str] | None = None,
+        cancel=None,
     ) -> int:
         """Copy every message of the log ``path`` (only ``topics``, if given) unchanged.
 
         The same as ``copy_messages(iter_log_messages(path, topics=topics, decode=False,
         strict=strict, report=report))`` (same output bytes, same warnings), without
         making a :class:`LogMessage` per message. Return how many were copied.
+
+        ``cancel``: a ``threading.Event``; once it is set the copy stops between two batches
+        of messages and returns early (for a copy running in a thread whose output is
+        being abandoned).
         """
         self._require_open()
         path = Path(path)
@@ -2726,6 +2762,8 @@ class LogWriter:
         out_of: dict[int, int | None] = {}  # input channel id -> output one (None: not copied)
         n = 0
         for batch in _scan_batches(path, state):
+            if cancel is not None and cancel.is_set():
+                return n
             if type(batch) is _Columns:
                 n += self._copy_columns(batch, out_of, state, wanted)
                 continue

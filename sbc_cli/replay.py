@@ -12,6 +12,7 @@ frame (and message type) of the input.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -291,7 +292,7 @@ def replay_log(
     ``progress(done, total)`` is called as the output log is written (steps).
     """
     from .atomic import atomic_path, check_writable
-    from .barrier import FilterConfig, FilterStatus, SafetyFilter
+    from .barrier import FilterConfig
     from .distance_map import DistanceMap
     from .logs import DEFAULT_TOPICS, LogWarning, read_log
 
@@ -307,6 +308,31 @@ def replay_log(
         warnings.warn(f"{log_path}: {problem}", LogWarning, stacklevel=2)
     if cmd_frame is not None:
         flight = dataclasses.replace(flight, cmd_frame=cmd_frame)
+    # the output's copy of the input runs in a thread while the filter works
+    opened = _output_log(out, log_path, flight, force) if out is not None else contextlib.nullcontext()
+    with opened as copied:
+        rep, al, r, d_min, h_min, t_s, loop = _replay(log_path, map_path, flight, dmap, config, max_age_s,
+                                                      body, closed_loop)  # fmt: skip
+        if copied is not None:
+            k = len(al.time_ns)
+            if progress is not None:
+                progress(0, k)
+            _write_results(copied(), flight, al, r, d_min, h_min)
+            if progress is not None:
+                progress(k, k)
+            rep.output = str(out)
+    if plot_path is not None:
+        _plot(plot_path, al, r, t_s, d_min, h_min, loop, config, force)
+    if report_path is not None:
+        with atomic_path(report_path, force=force) as tmp:
+            tmp.write_text(json.dumps(asdict(rep), indent=2, default=float))
+    return rep
+
+
+def _replay(log_path, map_path, flight, dmap, config, max_age_s, body, closed_loop):
+    """replay_log's computation: (report, aligned, filter result, d_min, h_min, t_s, closed loop or None)."""
+    from .barrier import FilterStatus, SafetyFilter
+
     al = align(flight, max_age_s)
     filt = SafetyFilter(dmap, config)
     r, d_min, h_min, gate_stats = _filter_steps(filt, al)
@@ -349,20 +375,7 @@ def replay_log(
             "final_position_m": loop[-1].tolist(),
             "max_deviation_m": float(np.linalg.norm(loop - al.position_m, axis=1).max()),
         }
-
-    if out is not None:
-        if progress is not None:
-            progress(0, k)
-        write_output(out, log_path, flight, al, r, d_min, h_min, force=force)
-        if progress is not None:
-            progress(k, k)
-        rep.output = str(out)
-    if plot_path is not None:
-        _plot(plot_path, al, r, t_s, d_min, h_min, loop, config, force)
-    if report_path is not None:
-        with atomic_path(report_path, force=force) as tmp:
-            tmp.write_text(json.dumps(asdict(rep), indent=2, default=float))
-    return rep
+    return rep, al, r, d_min, h_min, t_s, loop
 
 
 def _filter_steps(filt, al: Aligned):
@@ -422,8 +435,53 @@ _WRITE_BLOCK = 1 << 16  # steps rendered at once
 def write_output(out, log_path, flight, al: Aligned, r, d_min, h_min, force: bool = False) -> None:
     """The replayed log: every input message and metadata record copied, plus safe commands (in the
     input command's frame and type), diagnostics and scene arrows, one of each per step."""
-    from .barrier import FilterStatus
+    with _output_log(out, log_path, flight, force) as copied:
+        _write_results(copied(), flight, al, r, d_min, h_min)
+
+
+@contextlib.contextmanager
+def _output_log(out, log_path, flight, force: bool):
+    """The output log, open, its metadata written and the input's messages being copied into
+    it in a thread. Yields ``copied()``, which waits for the copy and returns the LogWriter.
+
+    The copy (read, decompress, recompress) would otherwise be the replay's longest serial
+    step, while the second core idles during alignment and filtering. On an error the copy
+    is cancelled and waited for before the unfinished file is removed.
+    """
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
     from .logs import LogWriter
+
+    # 1 MiB chunks, mcap's default: a replayed log is large, and each chunk costs some Python
+    with LogWriter(out, flight.encoding, force=force, chunk_size=1 << 20) as w:
+        for name, data in flight.metadata.items():
+            w.add_metadata(name, data)
+        cancel = threading.Event()
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="sbc-copy") as pool:
+            # read_log already reported what could not be read (flight.warnings)
+            job = pool.submit(w.copy_log, log_path, report=[], cancel=cancel)
+
+            def copied():
+                job.result()
+                return w
+
+            try:
+                yield copied
+            except BaseException:
+                cancel.set()
+                try:
+                    job.result()
+                except Exception:  # noqa: BLE001 - the first error is the one to report
+                    pass
+                raise
+            job.result()  # a copy error is not lost when the caller did not wait
+
+
+def _write_results(w, flight, al: Aligned, r, d_min, h_min) -> None:
+    """Safe commands, diagnostics and arrows into the open output ``w``, topic by topic in
+    blocks of steps (the same messages, with small temporaries)."""
+    from .barrier import FilterStatus
     from .pose import rotation_from_quaternion
 
     def u_out(b: slice) -> np.ndarray:  # the safe command in the input command's frame
@@ -433,26 +491,19 @@ def write_output(out, log_path, flight, al: Aligned, r, d_min, h_min, force: boo
 
     names = {int(s): s.name for s in FilterStatus}
     G = len(al.gate_ids)
-    # 1 MiB chunks, mcap's default: a replayed log is large, and each chunk costs some Python
-    with LogWriter(out, flight.encoding, force=force, chunk_size=1 << 20) as w:
-        for name, data in flight.metadata.items():
-            w.add_metadata(name, data)
-        # read_log already reported what could not be read (flight.warnings)
-        w.copy_log(log_path, report=[])
-        # topic by topic, in blocks of steps: the same messages, with small temporaries
-        k = len(al.time_ns)
-        blocks = [slice(a, min(a + _WRITE_BLOCK, k)) for a in range(0, k, _WRITE_BLOCK)]
-        for b in blocks:
-            w.write_safe_commands(al.time_ns[b], u_out(b), flight.cmd_frame, like=flight.command_channel)
-        status = np.array([names.get(i, str(i)) for i in range(-128, 128)], dtype=str)
-        for b in blocks:
-            w.write_diagnostics_batch(
-                al.time_ns[b], d_m=d_min[b], h=h_min[b], margin=r.margin[b], modified=r.modified[b],
-                feasible=r.feasible[b], status=status[r.status[b].astype(np.int64) + 128],
-                gate_id=int(al.gate_ids[0]) if G == 1 else -1,
-            )  # fmt: skip
-        for b in blocks:
-            w.write_scene_arrows_batch(al.time_ns[b], al.position_m[b], al.u_nominal_world[b], r.u[b])
+    k = len(al.time_ns)
+    blocks = [slice(a, min(a + _WRITE_BLOCK, k)) for a in range(0, k, _WRITE_BLOCK)]
+    for b in blocks:
+        w.write_safe_commands(al.time_ns[b], u_out(b), flight.cmd_frame, like=flight.command_channel)
+    status = np.array([names.get(i, str(i)) for i in range(-128, 128)], dtype=str)
+    for b in blocks:
+        w.write_diagnostics_batch(
+            al.time_ns[b], d_m=d_min[b], h=h_min[b], margin=r.margin[b], modified=r.modified[b],
+            feasible=r.feasible[b], status=status[r.status[b].astype(np.int64) + 128],
+            gate_id=int(al.gate_ids[0]) if G == 1 else -1,
+        )  # fmt: skip
+    for b in blocks:
+        w.write_scene_arrows_batch(al.time_ns[b], al.position_m[b], al.u_nominal_world[b], r.u[b])
 
 
 def _plot(path, al, r, t_s, d_min, h_min, loop, config, force):

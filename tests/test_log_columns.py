@@ -449,12 +449,14 @@ def clean(topic, t, cmd_frame="body", gate_frame="drone", seed=0) -> bytes:
 
 @contextlib.contextmanager
 def columns(on: bool):
-    old = logs._COLUMNS
-    logs._COLUMNS = on
+    """The fast path on or off; on, every batch of two or more messages is also split
+    between two threads (``logs._in_two_threads``), so that the split is checked too."""
+    old = logs._COLUMNS, logs._SPLIT_MIN
+    logs._COLUMNS, logs._SPLIT_MIN = on, 2
     try:
         yield
     finally:
-        logs._COLUMNS = old
+        logs._COLUMNS, logs._SPLIT_MIN = old
 
 
 def _outcome(fn, *args, **kw):
