@@ -408,6 +408,53 @@ def test_max_age_must_be_positive(tmp_path, replay_map):
             replay_log(log, replay_map, max_age_s=age)
 
 
+def test_output_absent_when_the_replay_fails_during_the_copy(tmp_path, replay_map, monkeypatch):
+    """The input is copied into the output in a thread while the filter runs: an error in the
+    filter cancels the copy, waits for it and leaves no output (nor a temporary file)."""
+    import threading
+
+    import sbc_cli.replay as rp
+
+    log = bar_log(tmp_path / "bar.mcap", n=8)
+    out = tmp_path / "safe.mcap"
+
+    def boom(*a, **k):
+        raise RuntimeError("filter failed")
+
+    monkeypatch.setattr(rp, "_filter_steps", boom)
+    with pytest.raises(RuntimeError, match="filter failed"):
+        replay_log(log, replay_map, out=out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bar.mcap"]
+    assert not [t for t in threading.enumerate() if t.name.startswith("sbc-copy")]
+
+
+def test_output_absent_when_the_copy_fails(tmp_path, replay_map, monkeypatch):
+    """An error of the copy thread is the replay's error, and the output is not written."""
+    log = bar_log(tmp_path / "bar.mcap", n=8)
+    out = tmp_path / "safe.mcap"
+
+    def broken(self, path, **kw):
+        raise LogError("the copy broke", path)
+
+    monkeypatch.setattr(LogWriter, "copy_log", broken)
+    with pytest.raises(LogError, match="the copy broke"):
+        replay_log(log, replay_map, out=out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bar.mcap"]
+
+
+def test_copy_log_cancel(tmp_path):
+    """copy_log stops between batches once its cancel event is set."""
+    import threading
+
+    log = bar_log(tmp_path / "bar.mcap", n=8)
+    cancel = threading.Event()
+    with LogWriter(tmp_path / "a.mcap") as w:
+        assert w.copy_log(log) > 0
+    cancel.set()
+    with LogWriter(tmp_path / "b.mcap") as w:
+        assert w.copy_log(log, cancel=cancel) == 0
+
+
 # --------------------------------------------------------------------------- ground truth
 
 
