@@ -45,7 +45,7 @@ from numba.typed import Dict
 
 from ._log_kernels import _same  # byte-span equality, shared with the JSON kernels
 
-__all__ = ["pose_stamped", "twist_stamped", "odometry", "strings_of"]
+__all__ = ["pose_stamped", "twist_stamped", "odometry", "distinct_strings", "strings_of"]
 
 
 # --------------------------------------------------------------------------- primitives
@@ -134,7 +134,7 @@ def _floats(buf, p, le, bits, i, col, count):
 
 
 # --------------------------------------------------------------------------- kernels
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _stamped(buf, starts, ends, sec_signed, count):
     """A std_msgs/Header, then ``count`` float64 (PoseStamped: 7, TwistStamped: 6)."""
     n = starts.shape[0]
@@ -158,7 +158,7 @@ def _stamped(buf, starts, ends, sec_signed, count):
     return bits.view(np.float64), frame, stamp, ok
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def pose_stamped(buf, starts, ends, sec_signed=True):
     """Decode geometry_msgs/msg/PoseStamped payloads.
 
@@ -185,7 +185,7 @@ def pose_stamped(buf, starts, ends, sec_signed=True):
     return _stamped(buf, starts, ends, sec_signed, 7)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def twist_stamped(buf, starts, ends, sec_signed=True):
     """Decode geometry_msgs/msg/TwistStamped payloads.
 
@@ -209,7 +209,7 @@ def twist_stamped(buf, starts, ends, sec_signed=True):
     return _stamped(buf, starts, ends, sec_signed, 6)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def odometry(buf, starts, ends, sec_signed=True):
     """Decode nav_msgs/msg/Odometry payloads (the covariances are bounds-checked, not returned).
 
@@ -266,7 +266,7 @@ def odometry(buf, starts, ends, sec_signed=True):
 
 
 # --------------------------------------------------------------------------- strings
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _intern(buf, spans):
     """Group equal byte strings: ``(ids (n,) int64, reps (m,) int64)``; span ``i`` equals span ``reps[ids[i]]``."""
     n = spans.shape[0]
@@ -304,10 +304,9 @@ def _intern(buf, spans):
     return ids, reps[:m]
 
 
-def strings_of(buf: np.ndarray, spans: np.ndarray) -> list[str]:
-    """Decode ``[start, end)`` spans of ``buf`` (as UTF-8, like the reference decoder).
-
-    Each distinct byte string is decoded once, so many copies of one frame id are cheap.
+def distinct_strings(buf: np.ndarray, spans: np.ndarray) -> tuple[list[str], np.ndarray]:
+    """The distinct strings among ``[start, end)`` spans of ``buf`` (as UTF-8, like the
+    reference decoder), each decoded once: ``(names, ids)``, span ``i`` being ``names[ids[i]]``.
 
     Parameters
     ----------
@@ -317,16 +316,23 @@ def strings_of(buf: np.ndarray, spans: np.ndarray) -> list[str]:
 
     Returns
     -------
-    list of str, length n
+    names : list of str, in order of first appearance
+    ids : (n,) int64
     """
     buf = np.ascontiguousarray(buf, dtype=np.uint8).reshape(-1)
     spans = np.ascontiguousarray(spans, dtype=np.int64).reshape(-1, 2)
     if spans.shape[0] == 0:
-        return []
+        return [], np.zeros(0, np.int64)
     if (spans[:, 0] < 0).any() or (spans[:, 1] < spans[:, 0]).any() or (spans[:, 1] > buf.size).any():
         raise ValueError("span outside buf")
     ids, reps = _intern(buf, spans)
-    table = np.empty(reps.size, dtype=object)
-    for k, r in enumerate(reps.tolist()):
-        table[k] = bytes(buf[spans[r, 0] : spans[r, 1]]).decode("utf-8")
+    names = [bytes(buf[spans[r, 0] : spans[r, 1]]).decode("utf-8") for r in reps.tolist()]
+    return names, ids
+
+
+def strings_of(buf: np.ndarray, spans: np.ndarray) -> list[str]:
+    """Decode ``[start, end)`` spans of ``buf``: one ``str`` per span (see :func:`distinct_strings`)."""
+    names, ids = distinct_strings(buf, spans)
+    table = np.empty(len(names), dtype=object)
+    table[:] = names
     return table[ids].tolist()

@@ -1254,41 +1254,42 @@ def _cdr_rows(kind: str, role: str, buf, starts, ends):
     n = len(starts)
     nan = math.nan
     if kind == "nav_msgs/msg/Odometry":
-        pose, twist, frame, child, _, ok = C.odometry(buf, starts, ends)
+        pose, twist, frame, child, _, ok = _in_two_threads(C.odometry, buf, starts, ends)
         if role == "pose":
             return pose, None, ok
         # the twist of an Odometry message is expressed in child_frame_id (or the header's)
-        names = C.strings_of(buf, child)
-        parents = C.strings_of(buf, frame)
-        names = [c or f for c, f in zip(names, parents)]
+        children, child_id = C.distinct_strings(buf, child)
+        parents, parent_id = C.distinct_strings(buf, frame)
+        # one name per distinct (child, parent) pair
+        width = max(len(parents), 1)
+        pair, name_id = np.unique(child_id * width + parent_id, return_inverse=True)
+        names = [children[c] or parents[f] for c, f in zip(*np.divmod(pair, width))]
         rows, where = twist[:, :3], "Odometry twist"
     elif kind == "geometry_msgs/msg/TwistStamped":
-        values, frame, _, ok = C.twist_stamped(buf, starts, ends)
-        names, rows, where = C.strings_of(buf, frame), values[:, :3], "TwistStamped"
+        values, frame, _, ok = _in_two_threads(C.twist_stamped, buf, starts, ends)
+        (names, name_id), rows, where = C.distinct_strings(buf, frame), values[:, :3], "TwistStamped"
     else:  # PoseStamped
-        values, frame, _, ok = C.pose_stamped(buf, starts, ends)
+        values, frame, _, ok = _in_two_threads(C.pose_stamped, buf, starts, ends)
         if role == "pose":
             return values, None, ok
-        names = C.strings_of(buf, frame)
-        gate = {}
-        for name in set(names):
-            match = _GATE_FRAME_RE.match(name)
-            gate[name] = (int(match.group(2)), match.group(1)) if match else None
-        ids = np.array([gate[m][0] if gate[m] else -1 for m in names], dtype=np.float64)
-        good = np.array([gate[m] is not None for m in names], dtype=bool) if n else np.zeros(0, bool)
-        frames = sorted({g[1] for g in gate.values() if g})
+        names, name_id = C.distinct_strings(buf, frame)
+        matches = [_GATE_FRAME_RE.match(name) for name in names]
+        frames = sorted({m.group(1) for m in matches if m})
         code = {f: i for i, f in enumerate(frames)}
-        index = np.array([code[gate[m][1]] if gate[m] else -1 for m in names], dtype=np.int64)
-        rows = np.column_stack([ids, values, np.full((n, 4), nan)]) if n else np.empty((0, 12))
-        return rows, (tuple(frames), index), ok & good
-    kinds = {}
-    for name in set(names):
+        # per distinct name: gate id, index of its frame (-1: not a gate frame name)
+        gate_of = np.array([int(m.group(2)) if m else -1 for m in matches], dtype=np.float64)
+        frame_of = np.array([code[m.group(1)] if m else -1 for m in matches], dtype=np.int64)
+        index = frame_of[name_id]
+        rows = np.column_stack([gate_of[name_id], values, np.full((n, 4), nan)]) if n else np.empty((0, 12))
+        return rows, (tuple(frames), index), ok & (index >= 0)
+    kinds = []
+    for name in names:
         try:
-            kinds[name] = _frame_of_command(name, where)
+            kinds.append(_frame_of_command(name, where))
         except ValueError:
-            kinds[name] = None  # the slow path words the error
+            kinds.append(None)  # the slow path words the error
     frames = ("world", "body")
-    index = np.array([frames.index(kinds[m]) if kinds[m] else -1 for m in names], dtype=np.int64)
+    index = np.array([frames.index(k) if k else -1 for k in kinds], dtype=np.int64)[name_id]
     return np.ascontiguousarray(rows), (frames, index), ok & (index >= 0)
 
 

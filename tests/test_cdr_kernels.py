@@ -336,3 +336,14 @@ def test_strings_of_many_repeats_and_bad_spans():
         K.strings_of(buf, np.array([[0, buf.size + 1]]))
     with pytest.raises(ValueError):
         K.strings_of(buf, np.array([[3, 2]]))
+
+
+@SETTINGS
+@given(st.lists(st.sampled_from(["", "a", "world", "map", "b\x00c", "caf\u00e9", "\u00e9"]) | _ascii, max_size=40))
+def test_distinct_strings_names_each_string_once(strings):
+    raw = [s.encode() for s in strings]
+    buf, starts, ends = pack(raw)
+    names, ids = K.distinct_strings(buf, np.stack([starts, ends], axis=1) if raw else np.zeros((0, 2), np.int64))
+    assert ids.dtype == np.int64 and ids.shape == (len(strings),)
+    assert [names[i] for i in ids.tolist()] == strings
+    assert names == list(dict.fromkeys(strings))  # distinct, in order of first appearance
