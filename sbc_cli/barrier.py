@@ -199,7 +199,7 @@ def sbc_rows(d, grad, config: FilterConfig):
 
 
 # states filtered at once; larger batches are cut into blocks of this size
-_BLOCK_STATES = 1 << 16
+_BLOCK_STATES = 1 << 14
 
 
 class FilterResult(NamedTuple):
@@ -341,7 +341,7 @@ class SafetyFilter:
 
     def filter_blocks(self, position_world, u_nominal_world, gate_poses: Sequence[GatePose], active=None):
         """:meth:`filter` block by block: yields ``(slice of states, FilterResult of them)``
-        for consecutive blocks of at most 65,536 states (one block for N <= 65,536).
+        for consecutive blocks of at most 16,384 states (one block for N <= 16,384).
 
         Every state is filtered on its own, so the blocks change nothing but the size of
         the temporaries, which stay small and are reused (on some machines first-touch page

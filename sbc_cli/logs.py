@@ -571,6 +571,70 @@ def _columns(data, buf, index, start, length, channel, sequence, log_time, publi
 _MERGE_BYTES = 4 << 20  # chunks of messages read as one batch, up to this many bytes
 
 
+_SUMMARY_READ_LIMIT = 64 << 20  # bytes of summary read for the message-count hint
+
+
+def _summary_message_counts(path: Path) -> dict[str, int]:
+    """Messages per topic as the file's summary section states them, or {} (no summary, or
+    one that cannot be read). Only a hint, never checked against the data: read_log sizes
+    its arrays with it and copes with any other count.
+    """
+    from mcap.exceptions import EndOfFile
+    from mcap.records import Channel, Footer, Statistics, SummaryOffset
+    from mcap.stream_reader import StreamReader
+
+    def records(data: bytes) -> list:
+        out, reader = [], StreamReader(io.BytesIO(data), skip_magic=True, record_size_limit=len(data)).records
+        try:
+            for record in reader:
+                out.append(record)
+        except EndOfFile:  # the group's end: the stream reader expects a footer after it
+            pass
+        return out
+
+    try:
+        with open(path, "rb") as f:
+            end = f.seek(0, io.SEEK_END)
+            tail = 1 + 8 + 8 + 8 + 4 + len(_MAGIC)  # footer record + magic
+            if end < 2 * len(_MAGIC) + tail:
+                return {}
+            f.seek(end - tail)
+            raw = f.read(tail)
+            if raw[-len(_MAGIC):] != _MAGIC:
+                return {}
+            footer = (records(raw[: -len(_MAGIC)]) or [None])[0]
+            footer_at = end - tail
+            if not isinstance(footer, Footer) or not 0 < footer.summary_start < footer_at:
+                return {}
+
+            def read(start: int, stop: int) -> bytes:
+                if not (footer.summary_start <= start <= stop <= footer_at) or stop - start > _SUMMARY_READ_LIMIT:
+                    raise ValueError("summary group out of bounds")
+                f.seek(start)
+                return f.read(stop - start)
+
+            groups = [(footer.summary_start, footer.summary_offset_start or footer_at)]
+            if footer.summary_offset_start:
+                offsets = [r for r in records(read(footer.summary_offset_start, footer_at)) if isinstance(r, SummaryOffset)]
+                wanted = [o for o in offsets if o.group_opcode in (0x04, 0x0B)]  # channels, statistics
+                if len(wanted) == 2:
+                    groups = [(o.group_start, o.group_start + o.group_length) for o in wanted]
+            topics, stats = {}, None
+            for start, stop in groups:
+                for r in records(read(start, stop)):
+                    if isinstance(r, Channel):
+                        topics[r.id] = r.topic
+                    elif isinstance(r, Statistics):
+                        stats = r
+    except Exception:  # noqa: BLE001 - a damaged summary is no hint, not an error
+        return {}
+    counts: dict[str, int] = {}
+    for channel_id, n in (stats.channel_message_counts.items() if stats else ()):
+        if channel_id in topics:
+            counts[topics[channel_id]] = counts.get(topics[channel_id], 0) + int(n)
+    return counts
+
+
 def _scan_batches(path: Path, state: _ScanState) -> Iterator[list | _Columns]:
     """Yield the Message records of the data section in file order, in batches.
 
@@ -1331,9 +1395,9 @@ def _json_rows(schema: str, buf, starts, ends):
 class _Topic:
     """What read_log keeps per topic."""
 
-    __slots__ = ("topic", "role", "count", "last_time", "rows", "times", "frames", "blocks")
+    __slots__ = ("topic", "role", "count", "last_time", "rows", "times", "frames", "blocks", "buffer", "filled")
 
-    def __init__(self, topic: str, role: str | None):
+    def __init__(self, topic: str, role: str | None, capacity: int = 0):
         self.topic, self.role = topic, role
         self.count = 0
         self.last_time: int | None = None
@@ -1341,19 +1405,52 @@ class _Topic:
         self.times: list[int] = []
         self.frames: set[str] = set()
         self.blocks: list[tuple[np.ndarray, np.ndarray]] = []  # (times (n,), rows (n, W))
+        # (times, rows) sized from the summary's message count, filled in order: the rows
+        # are copied once, and the whole log's rows never exist twice (blocks + concatenation)
+        self.buffer: tuple[np.ndarray, np.ndarray] | None = None
+        self.filled = 0
+        if capacity > 0 and role in _ROW_WIDTH and role not in _MULTI_ROW_ROLES:
+            try:
+                self.buffer = (np.empty(capacity, np.int64), np.empty((capacity, _ROW_WIDTH[role])))
+            except MemoryError:  # an implausible count: grow block by block instead
+                self.buffer = None
+
+    def add(self, times: np.ndarray, rows: np.ndarray) -> None:
+        """Append a block of messages (times (n,), rows (n, W)), after the single rows."""
+        self.flush()
+        self._put(times, rows)
 
     def flush(self) -> None:
-        """Move the single rows into ``blocks`` (before a block is appended)."""
+        """Move the single rows into the block store (before a block is appended)."""
         if self.rows:
             width = _ROW_WIDTH[self.role]
             rows = np.asarray(self.rows, dtype=float).reshape(-1, width)
-            self.blocks.append((np.asarray(self.times, dtype=np.int64), rows))
+            times = np.asarray(self.times, dtype=np.int64)
             self.rows, self.times = [], []
+            self._put(times, rows)
+
+    def _put(self, times: np.ndarray, rows: np.ndarray) -> None:
+        n, buffer = len(times), self.buffer
+        if buffer is not None:
+            if self.filled + n <= len(buffer[0]):
+                buffer[0][self.filled : self.filled + n] = times
+                buffer[1][self.filled : self.filled + n] = rows
+                self.filled += n
+                return
+            # more messages than the summary said: go on block by block
+            self.blocks.append((buffer[0][: self.filled], buffer[1][: self.filled]))
+            self.buffer = None
+        self.blocks.append((times, np.ascontiguousarray(rows)))  # not a view holding a wider array
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """All times (n,) int64 and rows (n, W) read, in order."""
         self.flush()
         width = _ROW_WIDTH[self.role]
+        if self.buffer is not None:
+            times, rows = self.buffer[0][: self.filled], self.buffer[1][: self.filled]
+            if 2 * self.filled < len(self.buffer[0]):  # far fewer than announced: do not keep the rest
+                times, rows = times.copy(), rows.copy()
+            return times, rows
         if not self.blocks:
             return np.zeros(0, np.int64), np.empty((0, width))
         return (np.concatenate([t for t, _ in self.blocks]),
@@ -1361,6 +1458,7 @@ class _Topic:
 
 
 _ROW_WIDTH = {"pose": 7, "command": 3, "gate": 12, "truth": 8}
+_MULTI_ROW_ROLES = ("truth",)  # several rows per message: no preallocation by message count
 # roles whose messages may share a time (several gates at once); the others strictly increase
 _SAME_TIME_ROLES = ("gate", "truth")
 
@@ -1401,6 +1499,11 @@ def read_log(
     path = Path(path)
     state = _ScanState(path)
     decoders = _Decoders(state)
+    hints = _summary_message_counts(path)
+    try:
+        state_size = path.stat().st_size
+    except OSError:
+        state_size = 0
     roles = {"pose": topics.pose, "command": topics.command}
     if topics.gate:
         roles["gate"] = topics.gate
@@ -1434,7 +1537,10 @@ def read_log(
         topic = channel.topic
         acc = per_topic.get(topic)
         if acc is None:
-            acc = per_topic[topic] = _Topic(topic, by_topic.get(topic))
+            role = by_topic.get(topic)
+            # an announced count beyond one message per 16 bytes of file is not believed
+            capacity = min(hints.get(topic, 0), state_size // 16) if role is not None else 0
+            acc = per_topic[topic] = _Topic(topic, role, capacity)
         role = acc.role
         if role is None:
             return acc, None, None, None, None, None
@@ -1616,8 +1722,10 @@ def read_log(
                 used = np.unique(code[keep & ok])
                 acc.frames.update(names[c] for c in used.tolist())
             acc.frames.update(frame_of.values())
-            acc.flush()
-            acc.blocks.append((times[keep], rows[keep]))
+            if keep.all():
+                acc.add(times, rows)
+            else:
+                acc.add(times[keep], rows[keep])
         return True
 
     for batch in _scan_batches(path, state):

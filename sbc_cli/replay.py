@@ -116,8 +116,6 @@ class Aligned:
 
 def align(flight, max_age_s: float = 0.25) -> Aligned:
     """Resample poses and gate estimates at the command times (rule in the module docstring)."""
-    from .pose import rotation_from_quaternion
-
     if not (math.isfinite(max_age_s) and max_age_s > 0):
         raise InputError(f"--max-age-s must be > 0, got {max_age_s}")
     age = int(round(max_age_s * 1e9))
@@ -131,12 +129,12 @@ def align(flight, max_age_s: float = 0.25) -> Aligned:
     if len(keep) == 0:
         raise LogError(f"no command has a drone pose within {max_age_s:g} s before it", flight.path)
     t = tc[keep]
-    x = flight.pose_position_m[pi[keep]]
-    q = _quat_wxyz(flight.pose_quat_xyzw[pi[keep]])
+    pose = pi[keep]
+    x = flight.pose_position_m[pose]
+    q = flight.pose_quat_xyzw[pose[:, None], _WXYZ]
     u = flight.cmd_velocity_mps[keep]
-    R = rotation_from_quaternion(q)
     if flight.cmd_frame == "body":
-        u = np.einsum("kij,kj->ki", R, u)
+        u = _rotate(q, u)
     ids = np.unique(flight.gate_id) if len(flight.gate_id) else np.zeros(0, np.int64)
     k, G = len(t), len(ids)
     world = []
@@ -147,13 +145,34 @@ def align(flight, max_age_s: float = 0.25) -> Aligned:
         live = np.flatnonzero(gf)  # only the steps where the gate is in view: usually few gates are
         est = sel[gi[live]]
         pos = flight.gate_position_m[est]
-        quat = _quat_wxyz(flight.gate_quat_xyzw[est])
+        quat = flight.gate_quat_xyzw[est[:, None], _WXYZ]
         if flight.gate_frame == "drone":
-            pos = x[live] + np.einsum("kij,kj->ki", R[live], pos)
-            quat = _quat_mul(q[live], quat)
+            ql = q[live]
+            pos = x[live] + _rotate(ql, pos)
+            quat = _blocks(_quat_mul, ql, quat, width=4)
         world.append((pos, quat))
         active[:, j] = gf
     return Aligned(t, x, q, u, ids, active, int(len(tc) - len(keep)), keep, world)
+
+
+_WXYZ = np.array([3, 0, 1, 2])  # columns of an xyzw quaternion in wxyz order
+_ALIGN_BLOCK = 1 << 16  # steps transformed at once: the temporaries stay small
+
+
+def _blocks(fn, a: np.ndarray, b: np.ndarray, width: int) -> np.ndarray:
+    """``fn(a, b)`` of row-wise arrays (n, ...), computed in blocks of rows into one (n, width) result."""
+    out = np.empty((len(a), width))
+    for s in range(0, len(a), _ALIGN_BLOCK):
+        rows = slice(s, s + _ALIGN_BLOCK)
+        out[rows] = fn(a[rows], b[rows])
+    return out
+
+
+def _rotate(q_wxyz: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R(q) v per row: quaternions (n, 4), wxyz (normalised), vectors (n, 3); (n, 3)."""
+    from .pose import rotation_from_quaternion
+
+    return _blocks(lambda q, w: np.einsum("kij,kj->ki", rotation_from_quaternion(q), w), q_wxyz, v, width=3)
 
 
 def truth_clearance(flight, body: BodyShape, gate_mesh=None) -> dict:
@@ -309,15 +328,25 @@ def replay_log(
     if cmd_frame is not None:
         flight = dataclasses.replace(flight, cmd_frame=cmd_frame)
     # the output's copy of the input runs in a thread while the filter works
-    opened = _output_log(out, log_path, flight, force) if out is not None else contextlib.nullcontext()
+    opened = (
+        _output_log(out, log_path, flight.encoding, flight.metadata, force)
+        if out is not None
+        else contextlib.nullcontext()
+    )
     with opened as copied:
-        rep, al, r, d_min, h_min, t_s, loop = _replay(log_path, map_path, flight, dmap, config, max_age_s,
-                                                      body, closed_loop)  # fmt: skip
+        al = align(flight, max_age_s)
+        t_s = (al.time_ns - flight.start_time_ns) / 1e9
+        truth = truth_clearance(flight, body) if body is not None else {}
+        cmd_frame, like, skipped, problems = flight.cmd_frame, flight.command_channel, flight.skipped, flight.warnings
+        # past alignment the per-message arrays are not needed: the filter reuses their memory
+        del flight
+        rep, r, d_min, h_min, loop = _replay(log_path, map_path, al, t_s, dmap, config, closed_loop)
+        rep.skipped_nonfinite, rep.warnings, rep.truth = dict(skipped), list(problems), truth
         if copied is not None:
             k = len(al.time_ns)
             if progress is not None:
                 progress(0, k)
-            _write_results(copied(), flight, al, r, d_min, h_min)
+            _write_results(copied(), cmd_frame, like, al, r, d_min, h_min)
             if progress is not None:
                 progress(k, k)
             rep.output = str(out)
@@ -329,15 +358,13 @@ def replay_log(
     return rep
 
 
-def _replay(log_path, map_path, flight, dmap, config, max_age_s, body, closed_loop):
-    """replay_log's computation: (report, aligned, filter result, d_min, h_min, t_s, closed loop or None)."""
+def _replay(log_path, map_path, al: Aligned, t_s, dmap, config, closed_loop: bool):
+    """replay_log's filtering and summary: (report, filter result, d_min, h_min, closed loop or None)."""
     from .barrier import FilterStatus, SafetyFilter
 
-    al = align(flight, max_age_s)
     filt = SafetyFilter(dmap, config)
     r, d_min, h_min, gate_stats = _filter_steps(filt, al)
     k = len(al.time_ns)
-    t_s = (al.time_ns - flight.start_time_ns) / 1e9
     corr = np.linalg.norm(r.u - al.u_nominal_world, axis=1)
 
     def at_min(values):
@@ -361,13 +388,11 @@ def _replay(log_path, map_path, flight, dmap, config, max_age_s, body, closed_lo
         modified_steps=int(r.modified.sum()), modified_percent=float(100.0 * r.modified.mean()),
         infeasible_steps=int((r.status == FilterStatus.INFEASIBLE).sum()),
         collision_status_steps=int((r.status == FilterStatus.COLLISION).sum()),
-        skipped_stale_steps=al.stale_steps, skipped_nonfinite=dict(flight.skipped),
+        skipped_stale_steps=al.stale_steps, skipped_nonfinite={},
         mean_correction_mps=float(corr.mean()), max_correction_mps=float(corr.max()),
         min_distance_m=dmin, min_distance_time_s=dmin_t, min_h=hmin, min_h_time_s=hmin_t,
-        per_gate=per_gate, warnings=list(flight.warnings),
+        per_gate=per_gate,
     )  # fmt: skip
-    if body is not None:
-        rep.truth = truth_clearance(flight, body)
     loop = None
     if closed_loop:
         loop = _closed_loop(filt, al)
@@ -375,7 +400,7 @@ def _replay(log_path, map_path, flight, dmap, config, max_age_s, body, closed_lo
             "final_position_m": loop[-1].tolist(),
             "max_deviation_m": float(np.linalg.norm(loop - al.position_m, axis=1).max()),
         }
-    return rep, al, r, d_min, h_min, t_s, loop
+    return rep, r, d_min, h_min, loop
 
 
 def _filter_steps(filt, al: Aligned):
@@ -435,14 +460,14 @@ _WRITE_BLOCK = 1 << 16  # steps rendered at once
 def write_output(out, log_path, flight, al: Aligned, r, d_min, h_min, force: bool = False) -> None:
     """The replayed log: every input message and metadata record copied, plus safe commands (in the
     input command's frame and type), diagnostics and scene arrows, one of each per step."""
-    with _output_log(out, log_path, flight, force) as copied:
-        _write_results(copied(), flight, al, r, d_min, h_min)
+    with _output_log(out, log_path, flight.encoding, flight.metadata, force) as copied:
+        _write_results(copied(), flight.cmd_frame, flight.command_channel, al, r, d_min, h_min)
 
 
 @contextlib.contextmanager
-def _output_log(out, log_path, flight, force: bool):
-    """The output log, open, its metadata written and the input's messages being copied into
-    it in a thread. Yields ``copied()``, which waits for the copy and returns the LogWriter.
+def _output_log(out, log_path, encoding: str, metadata: dict, force: bool):
+    """The output log, open, the input's ``metadata`` written and its messages being copied
+    into it in a thread. Yields ``copied()``, which waits for the copy and returns the LogWriter.
 
     The copy (read, decompress, recompress) would otherwise be the replay's longest serial
     step, while the second core idles during alignment and filtering. On an error the copy
@@ -454,8 +479,8 @@ def _output_log(out, log_path, flight, force: bool):
     from .logs import LogWriter
 
     # 1 MiB chunks, mcap's default: a replayed log is large, and each chunk costs some Python
-    with LogWriter(out, flight.encoding, force=force, chunk_size=1 << 20) as w:
-        for name, data in flight.metadata.items():
+    with LogWriter(out, encoding, force=force, chunk_size=1 << 20) as w:
+        for name, data in metadata.items():
             w.add_metadata(name, data)
         cancel = threading.Event()
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="sbc-copy") as pool:
@@ -478,14 +503,15 @@ def _output_log(out, log_path, flight, force: bool):
             job.result()  # a copy error is not lost when the caller did not wait
 
 
-def _write_results(w, flight, al: Aligned, r, d_min, h_min) -> None:
-    """Safe commands, diagnostics and arrows into the open output ``w``, topic by topic in
-    blocks of steps (the same messages, with small temporaries)."""
+def _write_results(w, cmd_frame: str, like, al: Aligned, r, d_min, h_min) -> None:
+    """Safe commands (in ``cmd_frame``, of the type of the input command channel ``like``),
+    diagnostics and arrows into the open output ``w``, topic by topic in blocks of steps
+    (the same messages, with small temporaries)."""
     from .barrier import FilterStatus
     from .pose import rotation_from_quaternion
 
     def u_out(b: slice) -> np.ndarray:  # the safe command in the input command's frame
-        if flight.cmd_frame != "body":
+        if cmd_frame != "body":
             return r.u[b]
         return np.einsum("kji,kj->ki", rotation_from_quaternion(al.quat_wxyz[b]), r.u[b])
 
@@ -494,7 +520,7 @@ def _write_results(w, flight, al: Aligned, r, d_min, h_min) -> None:
     k = len(al.time_ns)
     blocks = [slice(a, min(a + _WRITE_BLOCK, k)) for a in range(0, k, _WRITE_BLOCK)]
     for b in blocks:
-        w.write_safe_commands(al.time_ns[b], u_out(b), flight.cmd_frame, like=flight.command_channel)
+        w.write_safe_commands(al.time_ns[b], u_out(b), cmd_frame, like=like)
     status = np.array([names.get(i, str(i)) for i in range(-128, 128)], dtype=str)
     for b in blocks:
         w.write_diagnostics_batch(

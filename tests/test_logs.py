@@ -1219,3 +1219,43 @@ def test_copy_log_equals_copying_each_message(tmp_path, topics):
     with pytest.raises(LogError, match="stopped at byte offset"):
         with LogWriter(tmp_path / "x.mcap") as w:
             w.copy_log(cut, strict=True)
+
+
+# --------------------------------------------------------------------------- the summary's counts as a size hint
+
+
+def test_summary_message_counts(tmp_path):
+    from sbc_cli.logs import _summary_message_counts
+
+    path = _write_log(tmp_path / "log.mcap", n=40)
+    counts = _summary_message_counts(path)
+    assert counts == {c["topic"]: c["message_count"] for c in inspect_log(path)["channels"]}
+    assert counts["/drone/pose"] == 40
+    full = path.read_bytes()
+    for size in (0, 8, 40, len(full) // 2, len(full) - 1):  # no footer: no hint
+        cut = tmp_path / "cut.mcap"
+        cut.write_bytes(full[:size])
+        assert _summary_message_counts(cut) == {}
+    bad = bytearray(full)
+    bad[-37 + 9 : -37 + 17] = struct.pack("<Q", len(full) * 4)  # summary_start past the end
+    (tmp_path / "bad.mcap").write_bytes(bytes(bad))
+    assert _summary_message_counts(tmp_path / "bad.mcap") == {}
+
+
+@pytest.mark.parametrize("hint", ["none", "exact", "short", "long", "huge"])
+def test_read_log_whatever_the_summary_says(tmp_path, monkeypatch, hint):
+    """read_log sizes its arrays with the summary's counts; a missing, short, long or absurd
+    count gives the same arrays as the exact one."""
+    from sbc_cli import logs
+
+    path = _write_log(tmp_path / "log.mcap", n=300, chunk_size=2000)
+    want = read_log(path)
+    real = logs._summary_message_counts(path)
+    scale = {"none": 0, "exact": 1, "short": 0.3, "long": 3, "huge": 10**12}[hint]
+    monkeypatch.setattr(logs, "_summary_message_counts", lambda p: {t: int(n * scale) for t, n in real.items()})
+    got = read_log(path)
+    for name in ("pose_time_ns", "pose_position_m", "pose_quat_xyzw", "cmd_time_ns", "cmd_velocity_mps",
+                 "gate_time_ns", "gate_id", "gate_position_m", "gate_quat_xyzw", "gate_translation_bound_m"):  # fmt: skip
+        a, b = getattr(got, name), getattr(want, name)
+        assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b, equal_nan=True), name
+    assert got.message_counts == want.message_counts and got.warnings == want.warnings
