@@ -486,22 +486,28 @@ class _Columns:
     ``buf`` is the chunk's records (uint8, a view of ``data``); message ``i`` has its record
     at ``rec_start[i]`` (``rec_len[i]`` bytes with the header) and its payload at
     ``start[i]:end[i]``; the other columns are the record's fields (int64).
+
+    ``sources``, when the messages are all the records of whole chunks: per chunk, its
+    compressed bytes, compression, CRC, and where its records are in ``buf`` (offset,
+    size); else None. ``take`` drops it.
     """
 
     __slots__ = ("data", "buf", "channel", "log_time", "publish_time", "sequence", "start", "end",
-                 "rec_start", "rec_len")  # fmt: skip
+                 "rec_start", "rec_len", "sources")  # fmt: skip
 
-    def __init__(self, data, buf, channel, log_time, publish_time, sequence, start, end, rec_start, rec_len):  # fmt: skip
+    def __init__(self, data, buf, channel, log_time, publish_time, sequence, start, end, rec_start, rec_len,
+                 sources=None):  # fmt: skip
         self.data, self.buf = data, buf
         self.channel, self.log_time, self.publish_time, self.sequence = channel, log_time, publish_time, sequence  # fmt: skip
         self.start, self.end, self.rec_start, self.rec_len = start, end, rec_start, rec_len
+        self.sources: list[tuple] | None = sources
 
     def __len__(self) -> int:
         return len(self.channel)
 
     def take(self, index) -> _Columns:
         """The messages ``index`` (a boolean mask or integer indexes), in that order."""
-        return _Columns(self.data, self.buf, *(getattr(self, k)[index] for k in self.__slots__[2:]))
+        return _Columns(self.data, self.buf, *(getattr(self, k)[index] for k in self.__slots__[2:-1]))
 
     def payloads(self) -> list[bytes]:
         data = self.data
@@ -528,6 +534,11 @@ def _first_seen(ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _tiles(c: _Columns) -> bool:
     """The records of ``c`` follow one another with nothing between them."""
     return bool((c.rec_start[1:] == c.rec_start[:-1] + c.rec_len[:-1]).all())
+
+
+def _covers(c: _Columns, size: int) -> bool:
+    """The records of ``c`` are all of ``size`` bytes of records, from the first byte."""
+    return len(c) > 0 and int(c.rec_start[0]) == 0 and int(c.rec_start[-1] + c.rec_len[-1]) == size and _tiles(c)
 
 
 def _chunk_columns(data: bytes) -> list:
@@ -672,9 +683,13 @@ def _merge_columns(parts: list[_Columns]) -> _Columns:
     cat = lambda name, shift=False: np.concatenate(  # noqa: E731
         [getattr(p, name) + b if shift else getattr(p, name) for p, b in zip(parts, base)]
     )
+    sources = None
+    if all(p.sources is not None for p in parts):
+        sources = [(*src[:3], src[3] + int(b), src[4]) for p, b in zip(parts, base) for src in p.sources]
     return _Columns(
         data, np.frombuffer(data, dtype=np.uint8), cat("channel"), cat("log_time"), cat("publish_time"),
         cat("sequence"), cat("start", True), cat("end", True), cat("rec_start", True), cat("rec_len"),
+        sources,
     )  # fmt: skip
 
 
@@ -748,6 +763,9 @@ def _scan_records(path: Path, state: _ScanState) -> Iterator[list]:
                         raise _ChunkDamaged(f"chunk data length {declared_data} exceeds the record")
                     inflated = _inflate(chunk, offset, path)
                     records = _chunk_columns(inflated) if _COLUMNS else _chunk_records(inflated)
+                    only = records[0] if len(records) == 1 and type(records[0]) is _Columns else None
+                    if only is not None and _covers(only, len(inflated)):  # messages only
+                        only.sources = [(chunk.data, chunk.compression, chunk.uncompressed_crc, 0, len(inflated))]
                 elif opcode == _OP_SCHEMA:
                     records = [Schema.read(stream)]
                 elif opcode == _OP_CHANNEL:
@@ -2442,36 +2460,61 @@ class _McapWriter:
             whole = base == 0 and int(offsets[e]) > limit  # these records are a chunk by themselves
             if not whole:
                 self._chunk += memoryview(records[offsets[s] : offsets[e]])
-            times = log_times[s:e]
-            lo, hi = int(times.min()), int(times.max())
-            if self._chunk_messages == 0 or lo < self._chunk_start:
-                self._chunk_start = lo
-            if hi > self._chunk_end:
-                self._chunk_end = hi
-            if self._message_count == 0 or lo < self._start_time:
-                self._start_time = lo
-            if hi > self._end_time:
-                self._end_time = hi
-            self._chunk_messages += e - s
-            self._message_count += e - s
-            at = offsets[s:e] - offsets[s] + base
-            if single:
-                cid = int(channel_ids[0])
-                index = self._chunk_index.get(cid)
-                if index is None:
-                    index = self._chunk_index[cid] = array("Q")
-                pairs = np.empty((e - s, 2), dtype=np.uint64)
-                pairs[:, 0], pairs[:, 1] = times, at
-                index.frombytes(pairs.tobytes())
-                counts = self._channel_message_counts
-                counts[cid] = counts.get(cid, 0) + (e - s)
-            else:
-                self._index_by_channel(channel_ids[s:e], times, at)
+            self._note_messages(channel_ids[s:e], log_times[s:e], offsets[s:e] - offsets[s] + base, single)
             if whole:  # compressed from the caller's buffer, without a copy
                 self._finish_chunk(memoryview(records[offsets[s] : offsets[e]]))
             elif int(offsets[e]) > limit:
                 self._finish_chunk()
             s = e
+
+    def _note_messages(self, channel_ids: np.ndarray, times: np.ndarray, at: np.ndarray, single: bool) -> None:
+        """Count messages (channels (n,), uint64 log times (n,)) into the open chunk, at record
+        offsets ``at`` (n,) in it: its time range and message index, the file's statistics."""
+        n = len(times)
+        lo, hi = int(times.min()), int(times.max())
+        if self._chunk_messages == 0 or lo < self._chunk_start:
+            self._chunk_start = lo
+        if hi > self._chunk_end:
+            self._chunk_end = hi
+        if self._message_count == 0 or lo < self._start_time:
+            self._start_time = lo
+        if hi > self._end_time:
+            self._end_time = hi
+        self._chunk_messages += n
+        self._message_count += n
+        if single:
+            cid = int(channel_ids[0])
+            index = self._chunk_index.get(cid)
+            if index is None:
+                index = self._chunk_index[cid] = array("Q")
+            pairs = np.empty((n, 2), dtype=np.uint64)
+            pairs[:, 0], pairs[:, 1] = times, at
+            index.frombytes(pairs.tobytes())
+            counts = self._channel_message_counts
+            counts[cid] = counts.get(cid, 0) + n
+        else:
+            self._index_by_channel(channel_ids, times, at)
+
+    def add_chunk(self, packed, compression: str, crc: int, size: int, offsets: np.ndarray,
+                  channel_ids: np.ndarray, log_times: np.ndarray) -> None:  # fmt: skip
+        """A chunk compressed elsewhere, written as it is after the open chunk: ``packed``,
+        ``size`` bytes of records once decompressed (with ``compression``: zstd, lz4 or none),
+        CRC ``crc`` of them (0: none), holding exactly the message records at ``offsets`` (n,),
+        on channels ``channel_ids`` (n,) at ``log_times`` (n,), which the caller has checked
+        (e.g. by decompressing it)."""
+        n = len(offsets)
+        if not n:
+            return
+        self._finish_chunk()
+        channel_ids = np.asarray(channel_ids, dtype=np.int64)
+        single = bool((channel_ids == channel_ids[0]).all())
+        self._note_messages(channel_ids, np.asarray(log_times, dtype=np.uint64), np.asarray(offsets, np.int64), single)
+        job = (size, self._chunk_start, self._chunk_end, self._chunk_index, compression)
+        self._pending.append((job, (packed, crc)))
+        self._chunk_messages = 0
+        self._chunk_start = self._chunk_end = 0
+        self._chunk_index = {}
+        self._drain(wait=False)
 
     def _finish_chunk(self, records=None) -> None:
         """Close the chunk being built: compressed (and its CRC taken) in a worker thread,
@@ -2480,7 +2523,7 @@ class _McapWriter:
         if self._chunk_messages == 0:
             return
         data = bytes(self._chunk) if records is None else records
-        job = (data, self._chunk_start, self._chunk_end, self._chunk_index)
+        job = (len(data), self._chunk_start, self._chunk_end, self._chunk_index, self._compression)
         if self._pool is None and len(data) >= 1 << 16:
             from concurrent.futures import ThreadPoolExecutor
 
@@ -2508,31 +2551,31 @@ class _McapWriter:
             self._write_chunk(*job, *packed)
             wait = wait and len(pending) > 0
 
-    def _write_chunk(self, data: bytes, chunk_start_time: int, chunk_end_time: int, chunk_index: dict,
-                     packed: bytes, crc: int) -> None:  # fmt: skip
+    def _write_chunk(self, size: int, chunk_start_time: int, chunk_end_time: int, chunk_index: dict,
+                     compression: str, packed: bytes, crc: int) -> None:  # fmt: skip
         from mcap.records import ChunkIndex
 
-        name = self._compression.encode()
+        name = compression.encode()
         chunk_start = self._offset
         length = 8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(packed)
         self._put(
             _CHUNK_HEAD.pack(
-                _OP_CHUNK, length, chunk_start_time, chunk_end_time, len(data), crc, len(name)
+                _OP_CHUNK, length, chunk_start_time, chunk_end_time, size, crc, len(name)
             )
             + name
             + struct.pack("<Q", len(packed))
         )
         self._put(packed)
         index_start = self._offset
-        offsets, pieces, size = {}, [], 0
+        offsets, pieces, index_size = {}, [], 0
         for channel_id, entries in chunk_index.items():
             if sys.byteorder != "little":
                 entries.byteswap()
             body = entries.tobytes()
-            offsets[channel_id] = index_start + size
+            offsets[channel_id] = index_start + index_size
             pieces.append(_INDEX_HEAD.pack(0x07, 6 + len(body), channel_id, len(body)))
             pieces.append(body)
-            size += 15 + len(body)
+            index_size += 15 + len(body)
         self._put(b"".join(pieces))
         self._chunk_indexes.append(
             ChunkIndex(
@@ -2541,10 +2584,10 @@ class _McapWriter:
                 chunk_start_offset=chunk_start,
                 chunk_length=9 + length,
                 message_index_offsets=offsets,
-                message_index_length=size,
-                compression=self._compression,
+                message_index_length=index_size,
+                compression=compression,
                 compressed_size=len(packed),
-                uncompressed_size=len(data),
+                uncompressed_size=size,
             )
         )
 
@@ -2853,6 +2896,7 @@ class LogWriter:
         strict: bool = False,
         report: list[str] | None = None,
         cancel=None,
+        keep_chunks: bool = False,
     ) -> int:
         """Copy every message of the log ``path`` (only ``topics``, if given) unchanged.
 
@@ -2863,6 +2907,12 @@ class LogWriter:
         ``cancel``: a ``threading.Event``; once it is set the copy stops between two batches
         of messages and returns early (for a copy running in a thread whose output is
         being abandoned).
+
+        ``keep_chunks``: a chunk of the input that holds only messages, all copied to output
+        channels of the same ids, is written as it is (compressed bytes, compression and
+        CRC), after it was decompressed, checked and scanned as usual. The messages are the
+        same, in the same order, with new message indexes; only the chunking differs from
+        the default, and nothing is compressed twice.
         """
         self._require_open()
         path = Path(path)
@@ -2874,7 +2924,7 @@ class LogWriter:
             if cancel is not None and cancel.is_set():
                 return n
             if type(batch) is _Columns:
-                n += self._copy_columns(batch, out_of, state, wanted)
+                n += self._copy_columns(batch, out_of, state, wanted, keep_chunks)
                 continue
             cids = [out_of.get(m[0], -1) for m in batch]
             if -1 in cids or None in cids:
@@ -2899,7 +2949,7 @@ class LogWriter:
         _report(state.warnings(), strict, path, report)
         return n
 
-    def _copy_columns(self, batch: _Columns, out_of: dict, state: _ScanState, wanted) -> int:
+    def _copy_columns(self, batch: _Columns, out_of: dict, state: _ScanState, wanted, keep_chunks: bool) -> int:
         """copy_log's loop for a batch of scanned messages: record bytes copied as they are,
         with the channel id of the output; new channels registered at their first message."""
         from ._log_kernels import gather_records
@@ -2911,6 +2961,8 @@ class LogWriter:
             if cid not in out_of:
                 cuts.append(int(first[k]))
         cuts.append(len(batch))
+        if keep_chunks and len(cuts) == 2 and batch.sources and all(out_of[c] == c for c in ids.tolist()):
+            return self._copy_chunks(batch)
         n = 0
         for a, b in zip(cuts[:-1], cuts[1:]):
             cid = int(batch.channel[a])
@@ -2935,11 +2987,24 @@ class LogWriter:
             else:
                 records, rec = gather_records(part.buf, part.rec_start, part.rec_len, out)
                 self._mcap.add_block(records, rec, out, part.log_time)
-            for channel_id, count in zip(*np.unique(out, return_counts=True)):
-                self._sequence[int(channel_id)] = self._sequence.get(int(channel_id), 0) + int(count)
-            self.message_count += len(part)
-            n += len(part)
+            n += self._count_copied(out)
         return n
+
+    def _copy_chunks(self, batch: _Columns) -> int:
+        """The input chunks of ``batch`` (its ``sources``), written as they are: every message
+        is copied, to the output channel of its own id."""
+        for packed, compression, crc, offset, size in batch.sources:
+            a, b = np.searchsorted(batch.rec_start, [offset, offset + size])
+            self._mcap.add_chunk(packed, compression, crc, size, batch.rec_start[a:b] - offset,
+                                 batch.channel[a:b], batch.log_time[a:b])  # fmt: skip
+        return self._count_copied(batch.channel)
+
+    def _count_copied(self, channels: np.ndarray) -> int:
+        """Count copied messages (their output channels (n,)) into the sequences; return n."""
+        for channel_id, count in zip(*np.unique(channels, return_counts=True)):
+            self._sequence[int(channel_id)] = self._sequence.get(int(channel_id), 0) + int(count)
+        self.message_count += len(channels)
+        return len(channels)
 
     def _copy_rows(self, rows: list, cids: list, skip: list[int] | None) -> int:
         """Copy scanned messages ``rows`` to channels ``cids`` (``skip``: indexes left out)."""

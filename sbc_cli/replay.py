@@ -485,7 +485,8 @@ def _output_log(out, log_path, encoding: str, metadata: dict, force: bool):
         cancel = threading.Event()
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="sbc-copy") as pool:
             # read_log already reported what could not be read (flight.warnings)
-            job = pool.submit(w.copy_log, log_path, report=[], cancel=cancel)
+            # chunks of messages only are copied compressed as they are (keep_chunks)
+            job = pool.submit(w.copy_log, log_path, report=[], cancel=cancel, keep_chunks=True)
 
             def copied():
                 job.result()

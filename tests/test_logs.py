@@ -1259,3 +1259,87 @@ def test_read_log_whatever_the_summary_says(tmp_path, monkeypatch, hint):
         a, b = getattr(got, name), getattr(want, name)
         assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b, equal_nan=True), name
     assert got.message_counts == want.message_counts and got.warnings == want.warnings
+
+
+# --------------------------------------------------------------------------- copy_log(keep_chunks=True)
+
+
+def _chunks(path):
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    with open(path, "rb") as f:
+        return [r.data for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+
+
+def _all_messages(path):
+    """Every message in file order, as mcap's stream reader sees it (CRCs checked)."""
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    topics, out = {}, []
+    with open(path, "rb") as f:
+        for r in StreamReader(f, validate_crcs=True).records:
+            if isinstance(r, Channel):
+                topics[r.id] = r.topic
+            elif isinstance(r, Message):
+                out.append((topics[r.channel_id], r.log_time, r.publish_time, r.sequence, r.data))
+    return out
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_copy_log_keep_chunks_copies_the_same_messages(tmp_path, compression):
+    """Chunks of messages only are written as they are; the messages, their order, the
+    indexes and the statistics are those of the ordinary copy."""
+    from mcap.reader import make_reader
+
+    src = _write_log(tmp_path / "in.mcap", n=400, diagnostics=True, chunk_size=3000, compression=compression)
+    plain, kept = tmp_path / "plain.mcap", tmp_path / "kept.mcap"
+    for out, keep in ((plain, False), (kept, True)):
+        with LogWriter(out, chunk_size=1 << 20) as w:
+            assert w.copy_log(src, keep_chunks=keep) == 400 * 6 + 1
+            w.write_diagnostics(T0 + 10**9, d_m=1.0, h=1.0, margin=0.0, modified=False, feasible=True, status="ok")
+    assert _all_messages(kept) == _all_messages(plain)
+    # the input's chunks are in the output byte for byte, but for the first few (they
+    # define the channels)
+    shared = set(_chunks(src)) & set(_chunks(kept))
+    assert len(shared) >= len(_chunks(src)) - 5 and not set(_chunks(src)) & set(_chunks(plain))
+    with open(kept, "rb") as f, open(plain, "rb") as g:
+        a, b = make_reader(f), make_reader(g)
+        sa, sb = a.get_summary().statistics, b.get_summary().statistics
+        assert (sa.message_count, sa.channel_message_counts, sa.message_start_time, sa.message_end_time) == (
+            sb.message_count, sb.channel_message_counts, sb.message_start_time, sb.message_end_time)  # fmt: skip
+        by_time = lambda r: [(c.topic, m.log_time, m.sequence, m.data) for _, c, m in r.iter_messages(log_time_order=True)]  # noqa: E731
+        assert sorted(by_time(a)) == sorted(by_time(b))
+        assert [m.log_time for _, _, m in a.iter_messages(log_time_order=True)] == sorted(
+            m.log_time for _, _, m in b.iter_messages())
+    np.testing.assert_array_equal(read_log(kept).gate_position_m, read_log(src).gate_position_m)
+
+
+def test_copy_log_keep_chunks_falls_back(tmp_path):
+    """Damaged or cut-off input, a topic selection, or output channel ids that differ from
+    the input's: the messages are copied one by one as without keep_chunks."""
+    src = _write_log(tmp_path / "in.mcap", n=300, diagnostics=True, chunk_size=3000)
+    full = src.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(full[: len(full) * 2 // 3])
+    bad = bytearray(full)
+    bad[len(full) // 2] ^= 0xFF  # inside some chunk's compressed data
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(bad))
+    cases = [(src, None), (cut, None), (damaged, None), (src, ["/drone/pose", "/sbc/arrows"])]
+    for log, topics in cases:
+        outs = []
+        for keep in (False, True):
+            out, report = tmp_path / f"out-{keep}.mcap", []
+            with LogWriter(out, force=True) as w:
+                w.copy_log(log, topics=topics, report=report, keep_chunks=keep)
+            outs.append((_all_messages(out), report))
+        assert outs[0] == outs[1], (log.name, topics)
+    # a writer whose channel ids are taken already: the second log's ids shift
+    out = tmp_path / "two.mcap"
+    with LogWriter(out, force=True) as w:
+        w.write_diagnostics(T0, d_m=1.0, h=1.0, margin=0.0, modified=False, feasible=True, status="ok")
+        w.copy_log(src, keep_chunks=True)
+    got = _all_messages(out)
+    assert got[1:] == _all_messages(src) and not set(_chunks(src)) & set(_chunks(out))
