@@ -73,11 +73,26 @@ def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _latest(times: np.ndarray, query: np.ndarray, max_age_ns: int) -> tuple[np.ndarray, np.ndarray]:
     """Index of the latest ``times`` entry at or before each query, and whether it is fresh."""
-    idx = np.searchsorted(times, query, side="right") - 1
-    ok = idx >= 0
-    safe = np.maximum(idx, 0)
-    fresh = ok & (query - times[safe] <= max_age_ns) if len(times) else np.zeros(len(query), bool)
-    return safe, fresh
+    idx = np.searchsorted(times, query, side="right")
+    idx -= 1
+    fresh = idx >= 0
+    np.maximum(idx, 0, out=idx)
+    if not len(times):
+        return idx, np.zeros(len(query), bool)
+    age = times[idx]  # in place from here: one temporary of the queries' size
+    np.subtract(query, age, out=age)
+    fresh &= age <= max_age_ns
+    return idx, fresh
+
+
+def _rows_at(values: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """``values[index]``, or a read-only view of ``values`` when ``index`` takes every row in
+    order (poses logged with each command): no copy of the whole log."""
+    if len(index) == len(values) and (not len(index) or (index[0] == 0 and (np.diff(index) == 1).all())):
+        view = values.view()
+        view.flags.writeable = False
+        return view
+    return values[index]
 
 
 @dataclass
@@ -130,9 +145,9 @@ def align(flight, max_age_s: float = 0.25) -> Aligned:
         raise LogError(f"no command has a drone pose within {max_age_s:g} s before it", flight.path)
     t = tc[keep]
     pose = pi[keep]
-    x = flight.pose_position_m[pose]
+    x = _rows_at(flight.pose_position_m, pose)
     q = flight.pose_quat_xyzw[pose[:, None], _WXYZ]
-    u = flight.cmd_velocity_mps[keep]
+    u = _rows_at(flight.cmd_velocity_mps, keep)
     if flight.cmd_frame == "body":
         u = _rotate(q, u)
     ids = np.unique(flight.gate_id) if len(flight.gate_id) else np.zeros(0, np.int64)
