@@ -4,12 +4,27 @@ from __future__ import annotations
 
 import ctypes
 import sys
+import threading
 
-__all__ = ["keep_freed_memory"]
+__all__ = ["keep_freed_memory", "prefault_heap"]
 
 # glibc mallopt parameters (malloc.h)
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_MAX = -4
+_MADV_POPULATE_WRITE = 23  # Linux >= 5.14: map pages writable without writing to them
+_PAGE = 4096
+_STEP = 16 << 20  # bytes populated per madvise call (the thread can stop between them)
+
+_keeping = False  # keep_freed_memory() is in effect
+
+
+def _libc():
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return ctypes.CDLL("libc.so.6", use_errno=True)
+    except OSError:
+        return None
 
 
 def keep_freed_memory() -> bool:
@@ -24,11 +39,52 @@ def keep_freed_memory() -> bool:
 
     Returns False (and changes nothing) where the C library is not glibc.
     """
-    if not sys.platform.startswith("linux"):
+    global _keeping
+    libc = _libc()
+    if libc is None or not hasattr(libc, "mallopt"):
         return False
-    try:
-        mallopt = ctypes.CDLL("libc.so.6").mallopt
-    except (OSError, AttributeError):
-        return False
+    mallopt = libc.mallopt
     mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
-    return bool(mallopt(_M_MMAP_MAX, 0)) and bool(mallopt(_M_TRIM_THRESHOLD, 2**31 - 1))
+    _keeping = bool(mallopt(_M_MMAP_MAX, 0)) and bool(mallopt(_M_TRIM_THRESHOLD, 2**31 - 1))
+    return _keeping
+
+
+def prefault_heap(nbytes: int) -> threading.Thread | None:
+    """Grow the heap by ``nbytes`` and populate it from a background thread, so that the
+    large arrays allocated next find their pages already mapped.
+
+    Where a page's first touch is slow (on virtual machines whose memory the host backs
+    lazily, several seconds per GiB), a replay's first pass over fresh memory costs as much
+    as its arithmetic; this moves that cost to the other core, which is mostly idle while
+    a log is read and aligned. Only with :func:`keep_freed_memory` in effect (large arrays
+    come from the heap, which is never trimmed): a block of ``nbytes`` is allocated and
+    freed at once, so it becomes the free top of the heap that the next arrays are cut
+    from, and a daemon thread populates it with ``madvise(MADV_POPULATE_WRITE)``. That
+    maps pages without writing to them, so arrays placed there meanwhile keep their
+    contents, and it stops at the first refusal (kernels before 5.14). The process's
+    memory grows by at most ``nbytes``, which it would reach anyway if the estimate is right.
+
+    Returns the thread, or None when nothing is done.
+    """
+    libc = _libc() if _keeping and nbytes >= _STEP else None
+    if libc is None:
+        return None
+    libc.malloc.restype = ctypes.c_void_p
+    libc.malloc.argtypes = (ctypes.c_size_t,)
+    libc.free.argtypes = (ctypes.c_void_p,)
+    libc.madvise.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int)
+    address = libc.malloc(int(nbytes))
+    if not address:
+        return None
+    libc.free(address)  # the block is now free heap, still mapped (no trimming)
+    start = (address + _PAGE - 1) // _PAGE * _PAGE
+    end = (address + int(nbytes)) // _PAGE * _PAGE
+
+    def populate() -> None:
+        for a in range(start, end, _STEP):
+            if libc.madvise(a, min(_STEP, end - a), _MADV_POPULATE_WRITE) != 0:
+                return  # not supported, or not mapped: the arrays fault their pages themselves
+
+    thread = threading.Thread(target=populate, name="sbc-prefault", daemon=True)
+    thread.start()
+    return thread

@@ -336,8 +336,10 @@ def replay_log(
     if cmd_frame not in (None, "world", "body"):
         raise InputError(f"--cmd-frame must be 'world' or 'body', got {cmd_frame!r}")
     config = config or FilterConfig()
+    topics = topics or DEFAULT_TOPICS
+    _prefault(log_path, topics)
     dmap = DistanceMap.load(map_path)
-    flight = read_log(log_path, topics or DEFAULT_TOPICS)
+    flight = read_log(log_path, topics)
     for problem in flight.warnings:
         warnings.warn(f"{log_path}: {problem}", LogWarning, stacklevel=2)
     if cmd_frame is not None:
@@ -371,6 +373,28 @@ def replay_log(
         with atomic_path(report_path, force=force) as tmp:
             tmp.write_text(json.dumps(asdict(rep), indent=2, default=float))
     return rep
+
+
+# the heap a replay grows by per command step, about (1 M JSON steps: 0.41 GB peak over the
+# interpreter's, with the output written)
+_HEAP_BYTES_PER_STEP = 400
+
+
+def _prefault(log_path, topics) -> None:
+    """Have the heap the replay of ``log_path`` will need populated in the background
+    (:func:`sbc_cli.memory.prefault_heap`; nothing unless the CLI's memory setting is on),
+    sized from the command count in the log's summary, at most a quarter of the RAM."""
+    import os
+
+    from .logs import _summary_message_counts
+    from .memory import prefault_heap
+
+    steps = _summary_message_counts(Path(log_path)).get(topics.command, 0)
+    try:
+        ram = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return
+    prefault_heap(min(steps * _HEAP_BYTES_PER_STEP, ram // 4))
 
 
 def _replay(log_path, map_path, al: Aligned, t_s, dmap, config, closed_loop: bool):

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from dataclasses import asdict
 from pathlib import Path
 
@@ -815,3 +816,39 @@ def test_keep_freed_memory_is_harmless():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out[1] == str(float(1 << 23))
     assert out[0] == ("True" if sys.platform.startswith("linux") else "False")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc and madvise")
+def test_replay_is_the_same_with_the_cli_memory_settings(tmp_path, replay_map):
+    """replay_log with keep_freed_memory (and so the prefault of its heap) reports what it
+    reports without, and writes the same output messages."""
+    import subprocess
+    import sys
+    import textwrap
+
+    log, dmap = tmp_path / "log.mcap", replay_map
+    simulate(log, laps=1, seed=3)
+    code = f"""
+        import json, sys
+        from dataclasses import asdict
+        from sbc_cli import memory, replay
+        if sys.argv[1] == "keep":
+            assert memory.keep_freed_memory()
+            replay._HEAP_BYTES_PER_STEP = 1 << 18  # a prefault big enough to run for this small log
+        rep = asdict(replay.replay_log({str(log)!r}, {str(dmap)!r}, out=sys.argv[2]))
+        rep.pop("output")
+        print(json.dumps(rep, sort_keys=True, default=float))
+    """
+    reports = []
+    for mode in ("plain", "keep"):
+        out = subprocess.run([sys.executable, "-c", textwrap.dedent(code), mode, str(tmp_path / f"{mode}.mcap")],
+                             capture_output=True, text=True, check=True)  # fmt: skip
+        reports.append(out.stdout)
+    assert reports[0] == reports[1]
+    from mcap.reader import make_reader
+
+    def messages(path):
+        with open(path, "rb") as f:
+            return [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages()]
+
+    assert messages(tmp_path / "plain.mcap") == messages(tmp_path / "keep.mcap")
