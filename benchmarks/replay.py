@@ -85,6 +85,15 @@ def first_touch_s() -> tuple[float, float]:
     return first, second
 
 
+def rss_mib() -> float:
+    """This process's resident memory (MiB; Linux, else NaN)."""
+    try:
+        with open("/proc/self/status") as f:
+            return next(int(line.split()[1]) for line in f if line.startswith("VmRSS:")) / 1024
+    except (OSError, StopIteration):
+        return float("nan")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--steps", type=int, default=1_000_000, help="commands in the log (default 1000000)")
@@ -124,11 +133,13 @@ def main(argv=None) -> int:
     write_flight(warm, 2000, args.encoding)
     replay_log(warm, map_path, out=work / "warm-safe.mcap", force=True)
 
-    runs = []
+    runs, grown = [], []
     for _ in range(args.repeat):
+        before = rss_mib()
         t = time.perf_counter()
         rep = replay_log(log, map_path, out=out, force=True)
         runs.append(time.perf_counter() - t)
+        grown.append(rss_mib() - before)
         assert rep.steps == n, rep.steps
 
     # the stages, separately
@@ -154,7 +165,8 @@ def main(argv=None) -> int:
     print(f"\n{args.encoding} log, {n:,} steps ({rep.modified_steps:,} modified, {len(al.gate_ids)} gates), "
           f"output {out.stat().st_size / 2**20:.0f} MiB")  # fmt: skip
     for i, v in enumerate(runs):
-        print(f"replay_log end to end, run {i + 1}: {v:6.2f} s = {n / v:9,.0f} steps/s")
+        print(f"replay_log end to end, run {i + 1}: {v:6.2f} s = {n / v:9,.0f} steps/s"
+              f" (process grew by {grown[i]:4.0f} MiB)")  # fmt: skip
     later = runs[1:] or runs
     median = float(np.median(later))
     print(f"{'stage':32s} {'s':>8s} {'share':>7s} {'steps/s':>12s}")

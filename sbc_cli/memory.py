@@ -49,9 +49,25 @@ def keep_freed_memory() -> bool:
     return _keeping
 
 
+class _MallInfo2(ctypes.Structure):  # glibc >= 2.33, malloc.h
+    _fields_ = [(name, ctypes.c_size_t) for name in
+                ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks",
+                 "keepcost")]  # fmt: skip
+
+
+def _free_heap_bytes(libc) -> int:
+    """Bytes free in malloc's main heap (freed by the process earlier, so already mapped); 0 if unknown."""
+    try:
+        mallinfo2 = libc.mallinfo2
+    except AttributeError:
+        return 0
+    mallinfo2.restype = _MallInfo2
+    return int(mallinfo2().fordblks)
+
+
 def prefault_heap(nbytes: int) -> threading.Thread | None:
-    """Grow the heap by ``nbytes`` and populate it from a background thread, so that the
-    large arrays allocated next find their pages already mapped.
+    """Have ``nbytes`` of heap mapped, populated from a background thread, so that the large
+    arrays allocated next find their pages already mapped.
 
     Where a page's first touch is slow (on virtual machines whose memory the host backs
     lazily, several seconds per GiB), a replay's first pass over fresh memory costs as much
@@ -61,13 +77,17 @@ def prefault_heap(nbytes: int) -> threading.Thread | None:
     freed at once, so it becomes the free top of the heap that the next arrays are cut
     from, and a daemon thread populates it with ``madvise(MADV_POPULATE_WRITE)``. That
     maps pages without writing to them, so arrays placed there meanwhile keep their
-    contents, and it stops at the first refusal (kernels before 5.14). The process's
-    memory grows by at most ``nbytes``, which it would reach anyway if the estimate is right.
+    contents, and it stops at the first refusal (kernels before 5.14). Memory the process
+    freed before counts towards ``nbytes`` (it is mapped already), so the process grows by
+    at most ``nbytes``, which it would reach anyway if the estimate is right.
 
     Returns the thread, or None when nothing is done.
     """
-    libc = _libc() if _keeping and nbytes >= _STEP else None
+    libc = _libc() if _keeping else None
     if libc is None:
+        return None
+    nbytes = int(nbytes) - _free_heap_bytes(libc)
+    if nbytes < _STEP:
         return None
     libc.malloc.restype = ctypes.c_void_p
     libc.malloc.argtypes = (ctypes.c_size_t,)
