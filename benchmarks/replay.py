@@ -11,12 +11,16 @@ gate's estimate relative to the drone, and a body-frame command drifting towards
 
 * **end to end**: ``replay_log(log, map, out=...)`` (read, align, filter, write the output
   MCAP with every input message copied and three new topics), ``--repeat`` times. The
-  first run pays for first-touching the process's memory (on this class of VM that is
-  slow: the 1 GiB figure printed first); the later ones reuse it. Both are reported.
+  first run is what one ``sbc replay`` gets: its memory is fresh, which on this class of VM
+  is slow to touch the first time (the 1 GiB figure printed first), and ``replay_log`` has
+  it populated by a background thread (``sbc_cli.memory.prefault_heap``); the later runs
+  reuse it. Both are reported, with how much each run grew the process.
 * **stages**, timed separately by calling the same library pieces: decode (``read_log``),
-  align (``replay.align``), filter (``SafetyFilter.filter`` on the aligned arrays), encode
-  (``replay.write_output``: the copy and ``/sbc/safe_cmd``, ``/sbc/diagnostics``,
-  ``/sbc/arrows``, one message each per step).
+  align (``replay.align``), filter (``SafetyFilter.filter_blocks`` on the aligned arrays,
+  as the replay runs it; ``SafetyFilter.filter`` of all states at once is printed too),
+  encode (``replay.write_output``: the copy and ``/sbc/safe_cmd``, ``/sbc/diagnostics``,
+  ``/sbc/arrows``, one message each per step). The stages do not overlap as they do in
+  ``replay_log``, where the copy of the input runs in a thread during align and filter.
 
 The figure is steps (commands) per second; the target is >= 100 k steps/s on a 2-core machine.
 """
@@ -155,11 +159,15 @@ def main(argv=None) -> int:
     r = filt.filter(al.position_m, al.u_nominal_world, active_poses(al), active=al.gate_active)
     t_filter = time.perf_counter() - t
     t = time.perf_counter()
+    for _ in filt.filter_blocks(al.position_m, al.u_nominal_world, active_poses(al), active=al.gate_active):
+        pass  # what replay_log does: block by block, each block's results reduced and dropped
+    t_blocks = time.perf_counter() - t
+    t = time.perf_counter()
     d_min, h_min = step_minima(al, r)
     write_output(work / "bench-enc.mcap", log, flight, al, r, d_min, h_min, force=True)
     t_encode = time.perf_counter() - t
 
-    parts = {"decode (read_log)": t_decode, "align": t_align, "filter (SafetyFilter.filter)": t_filter,
+    parts = {"decode (read_log)": t_decode, "align": t_align, "filter (filter_blocks)": t_blocks,
              "encode (copy + 3 new topics)": t_encode}  # fmt: skip
     s = sum(parts.values())
     print(f"\n{args.encoding} log, {n:,} steps ({rep.modified_steps:,} modified, {len(al.gate_ids)} gates), "
@@ -173,6 +181,7 @@ def main(argv=None) -> int:
     for name, v in parts.items():
         print(f"{name:32s} {v:8.2f} {100 * v / s:6.1f}% {n / v:12,.0f}")
     print(f"{'sum of stages':32s} {s:8.2f} {'':7s} {n / s:12,.0f}")
+    print(f"(SafetyFilter.filter of all states at once, with its (N, G) per-gate arrays: {t_filter:.2f} s)")
     target = 100_000
     for what, v in (("first run", runs[0]), ("median of the later runs" if len(runs) > 1 else "the run", median)):
         verdict = "meets" if n / v >= target else "MISSES"
