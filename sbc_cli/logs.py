@@ -30,6 +30,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 import re
 import struct
 import sys
@@ -1267,6 +1268,16 @@ class _JsonFields:
 
 _SPLIT_MIN = 4096  # messages; below, handing half to a thread costs about what it saves
 _reader_pool = None
+
+
+def _forget_reader_pool() -> None:
+    # a forked child (process pools fork on Linux) has the pool object but not its thread
+    global _reader_pool
+    _reader_pool = None
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_reader_pool)
 
 
 def _in_two_threads(kernel, buf, starts, ends) -> tuple:

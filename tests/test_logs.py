@@ -1343,3 +1343,28 @@ def test_copy_log_keep_chunks_falls_back(tmp_path):
         w.copy_log(src, keep_chunks=True)
     got = _all_messages(out)
     assert got[1:] == _all_messages(src) and not set(_chunks(src)) & set(_chunks(out))
+
+
+def test_reading_in_a_forked_child_after_the_parent_read(tmp_path):
+    """The two-thread reading keeps a worker thread; a child forked after the parent read a
+    log (what a process pool does on Linux) has no such thread and must start its own."""
+    import multiprocessing
+
+    from sbc_cli import logs
+
+    path = _write_log(tmp_path / "log.mcap", n=300)
+    old = logs._SPLIT_MIN
+    logs._SPLIT_MIN = 2  # every batch split: the parent's worker thread exists
+    try:
+        want = len(read_log(path).pose_time_ns)
+        assert logs._reader_pool is not None
+        ctx = multiprocessing.get_context("fork")
+        with ctx.Pool(1) as pool:
+            got = pool.apply_async(_poses_read, (str(path),)).get(timeout=10)
+    finally:
+        logs._SPLIT_MIN = old
+    assert got == want == 300
+
+
+def _poses_read(path):
+    return len(read_log(path).pose_time_ns)
