@@ -2285,7 +2285,9 @@ class _McapWriter:
     and :meth:`add_messages` pack lists of payloads) and chunks them by slicing, and chunks
     are compressed in two threads (mcap's writer builds each record field by field, some
     5 µs a message; :meth:`add_message` is that, one message at a time). The rare records (header, schemas, channels, metadata, indexes, summary) are written
-    with mcap's own record classes.
+    with mcap's own record classes. :meth:`add_chunk` writes a chunk compressed elsewhere as
+    it is (a copy of another file's chunk); the file is then no longer mcap's bytes, only
+    its records.
     """
 
     def __init__(self, stream, *, chunk_size: int, compression: str, profile: str, library: str):
