@@ -18,6 +18,20 @@ def run(code: str) -> list[str]:
     return out.stdout.split()
 
 
+def populate_supported() -> bool:
+    """Whether this kernel has madvise(MADV_POPULATE_WRITE) (Linux >= 5.14)."""
+    import ctypes
+    import mmap
+
+    libc = ctypes.CDLL("libc.so.6", use_errno=True)
+    libc.madvise.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int)
+    m = mmap.mmap(-1, 1 << 16)
+    try:
+        return libc.madvise(ctypes.addressof(ctypes.c_char.from_buffer(m)), 1 << 16, 23) == 0
+    finally:
+        m.close()
+
+
 def test_prefault_needs_the_kept_heap():
     """Without keep_freed_memory (large arrays mmap'ed, freed memory unmapped) nothing is done."""
     assert run("""
@@ -45,6 +59,8 @@ def test_prefaulted_heap_takes_no_page_faults():
     plain = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, check=True)
     warm = subprocess.run([sys.executable, "-c", textwrap.dedent(code), "prefault"], capture_output=True, text=True,
                           check=True)  # fmt: skip
+    if not populate_supported():
+        pytest.skip("madvise(MADV_POPULATE_WRITE) needs Linux >= 5.14")
     if int(plain.stdout) < 32:  # a kernel that maps the pages some other way: nothing to compare
         pytest.skip(f"a plain 64 MiB fill faulted only {plain.stdout.strip()} pages")
     assert int(warm.stdout) <= 2, (plain.stdout, warm.stdout)
