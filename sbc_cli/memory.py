@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes
+import mmap
 import sys
 import threading
 
@@ -12,7 +13,7 @@ __all__ = ["keep_freed_memory", "prefault_heap"]
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_MAX = -4
 _MADV_POPULATE_WRITE = 23  # Linux >= 5.14: map pages writable without writing to them
-_PAGE = 4096
+_PAGE = mmap.PAGESIZE  # madvise wants page-aligned ranges
 _STEP = 16 << 20  # bytes populated per madvise call (the thread can stop between them)
 
 _keeping = False  # keep_freed_memory() is in effect
