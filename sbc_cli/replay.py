@@ -52,8 +52,11 @@ def parse_body(text: str) -> BodyShape:
     raise InputError(f"--body {text!r}: expected box:SX,SY,SZ or sphere:R with positive sizes (m)")
 
 
+_WXYZ = np.array([3, 0, 1, 2])  # columns of an xyzw quaternion in wxyz order
+
+
 def _quat_wxyz(q_xyzw: np.ndarray) -> np.ndarray:
-    return q_xyzw[..., [3, 0, 1, 2]]
+    return q_xyzw[..., _WXYZ]
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -170,7 +173,6 @@ def align(flight, max_age_s: float = 0.25) -> Aligned:
     return Aligned(t, x, q, u, ids, active, int(len(tc) - len(keep)), keep, world)
 
 
-_WXYZ = np.array([3, 0, 1, 2])  # columns of an xyzw quaternion in wxyz order
 _ALIGN_BLOCK = 1 << 16  # steps transformed at once: the temporaries stay small
 
 
@@ -508,8 +510,9 @@ def _output_log(out, log_path, encoding: str, metadata: dict, force: bool):
     """The output log, open, the input's ``metadata`` written and its messages being copied
     into it in a thread. Yields ``copied()``, which waits for the copy and returns the LogWriter.
 
-    The copy (read, decompress, recompress) would otherwise be the replay's longest serial
-    step, while the second core idles during alignment and filtering. On an error the copy
+    The copy (read, decompress, scan, write; chunks of messages only are not compressed
+    again, see ``copy_log(keep_chunks=True)``) would otherwise be a long serial step, while
+    the second core idles during alignment and filtering. On an error the copy
     is cancelled and waited for before the unfinished file is removed.
     """
     import threading
@@ -524,7 +527,6 @@ def _output_log(out, log_path, encoding: str, metadata: dict, force: bool):
         cancel = threading.Event()
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="sbc-copy") as pool:
             # read_log already reported what could not be read (flight.warnings)
-            # chunks of messages only are copied compressed as they are (keep_chunks)
             job = pool.submit(w.copy_log, log_path, report=[], cancel=cancel, keep_chunks=True)
 
             def copied():
