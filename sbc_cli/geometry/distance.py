@@ -43,6 +43,9 @@ _COARSE_CELLS = 4
 #: evaluation is a few tens of nanoseconds on a slow core, so a piece takes well under half a
 #: second even on one: Ctrl-C is seen between pieces (:func:`sbc_cli.interrupts.check`).
 PIECE_PAIRS = 1 << 22
+# The fine level's cost, (points + 1) x the coarse cell's candidates, bounds its work from above
+# (measured about 4 times the evaluations done: points stop early): its pieces get that many.
+_FINE_BOUND_FACTOR = 4
 # fewest points of a winding-number piece (below it the cores would idle)
 _WINDING_MIN_POINTS = 256
 
@@ -232,9 +235,9 @@ class SurfaceQuery:
         """Run the fine-cell kernel over ``cells`` (start, count, centre, radius, coarse index) in pieces.
 
         A cell costs at most ``(count + 1) m`` evaluations, ``m`` its coarse cell's candidate
-        count; a cell dearer than :data:`PIECE_PAIRS` is cut into sub-cells of fewer points
-        (same centre and radius, so the same survivors: the results do not change), and
-        consecutive cells are cut into pieces of about that cost.
+        count; a cell dearer than a piece (:data:`PIECE_PAIRS` times ``_FINE_BOUND_FACTOR``) is cut
+        into sub-cells of fewer points (same centre and radius, so the same survivors: the results do
+        not change), and consecutive cells are cut into pieces of about that cost.
         """
         from . import _distance_kernels as K
 
@@ -243,13 +246,14 @@ class SurfaceQuery:
         if len(fstart) == 0:
             return
         m = np.maximum(np.diff(cptr)[fcoarse], 1)
-        parts = np.maximum(1, -(-(fcount + 1) * m // PIECE_PAIRS))
+        budget = PIECE_PAIRS * _FINE_BOUND_FACTOR
+        parts = np.maximum(1, -(-(fcount + 1) * m // budget))
         if parts.max() > 1:
             fstart, fcount, fcentre, fradius, fcoarse, m = _split_cells(
                 fstart, fcount, fcentre, fradius, fcoarse, m, parts
             )
         cost = np.cumsum((fcount + 1) * m)
-        bounds = np.r_[0, np.flatnonzero(np.diff(cost // PIECE_PAIRS)) + 1, len(fstart)]
+        bounds = np.r_[0, np.flatnonzero(np.diff(cost // budget)) + 1, len(fstart)]
         closed = self.pseudonormal_sign
         empty_i, empty_f = np.zeros((1, 3), np.int64), np.zeros((1, 3))
         for a, b in zip(bounds[:-1], bounds[1:], strict=True):
@@ -308,18 +312,22 @@ def _split_cells(fstart, fcount, fcentre, fradius, fcoarse, m, parts):
     return start, count, fcentre[rep], fradius[rep], fcoarse[rep], m[rep]
 
 
-def winding_number(points, obstacle: Obstacle) -> np.ndarray:
+def winding_number(points, obstacle: Obstacle, compiled: bool = True) -> np.ndarray:
     """Generalised winding number ``sum_t Omega_t(x) / (4 pi)`` (Jacobson et al. 2013), shape (n,).
 
     ``Omega_t`` is the signed solid angle of triangle ``t`` (Van Oosterom and Strackee).
     It is 1 inside and 0 outside a closed outward surface and degrades gracefully for
     open ones. Computed in pieces of about :data:`PIECE_PAIRS` point-triangle pairs
     (points, and for a very large surface triangles too), interruptible between them.
+    ``compiled=False`` uses numpy instead of the compiled kernel (no first-run compile: for
+    a few points, e.g. a sample).
     """
     from . import _distance_kernels as K
 
     p = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
     tv = np.ascontiguousarray(obstacle.vertices[obstacle.faces], dtype=np.float64)
+    if not compiled:
+        return _winding_numbers_numpy(p, tv)
     out = np.empty(len(p))
     nf = max(1, len(tv))
     if nf <= PIECE_PAIRS // _WINDING_MIN_POINTS:
@@ -338,6 +346,22 @@ def winding_number(points, obstacle: Obstacle) -> np.ndarray:
                 acc += K.winding_numbers(p[s : s + _WINDING_MIN_POINTS], tv[t0 : t0 + tstep])
             out[s : s + _WINDING_MIN_POINTS] = acc
     check()
+    return out
+
+
+def _winding_numbers_numpy(p: np.ndarray, tv: np.ndarray) -> np.ndarray:
+    """:func:`_distance_kernels.winding_numbers` in numpy, point by point over pieces of triangles."""
+    out = np.empty(len(p))
+    step = max(1, (1 << 20) // max(1, len(tv)))
+    for s in range(0, len(p), step):
+        check()
+        q = p[s : s + step, None, None, :]
+        a, b, c = tv[None, :, 0] - q[:, :, 0], tv[None, :, 1] - q[:, :, 0], tv[None, :, 2] - q[:, :, 0]
+        la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
+        det = np.einsum("...i,...i->...", a, np.cross(b, c))
+        dot = lambda x, y: np.einsum("...i,...i->...", x, y)  # noqa: E731
+        den = la * lb * lc + dot(a, b) * lc + dot(a, c) * lb + dot(b, c) * la
+        out[s : s + step] = (2.0 * np.arctan2(det, den)).sum(axis=1) / (4.0 * np.pi)
     return out
 
 

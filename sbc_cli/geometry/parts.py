@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import MeshError
+from .limits import check_mesh_file
 
 __all__ = [
     "PRIMITIVE_TOLERANCE_M",
@@ -259,6 +260,7 @@ def parts_from_file(path: Path, roots: AssetRoots | None = None) -> list:
     roots = roots if roots is not None else AssetRoots.for_file(path)
     kind = path.suffix.lstrip(".").lower()
     _check_size(path, path)
+    check_mesh_file(path)  # the declared triangle count, before anything is loaded
     unit_m = 1.0
     if kind == "dae":
         from .collada import check_collada
@@ -272,6 +274,8 @@ def parts_from_file(path: Path, roots: AssetRoots | None = None) -> list:
             scene = trimesh.load_scene(str(path), file_type=kind, resolver=resolver, allow_remote=False, process=False)
     except MeshError:
         raise
+    except ImportError as exc:  # the installation, not the file
+        raise MeshError(f"cannot read mesh: a module the reader needs is missing ({exc}); reinstall sbc", path) from exc
     except Exception as exc:
         raise MeshError(f"cannot read mesh: {_one_line(exc)}", path) from exc
     parts = []
