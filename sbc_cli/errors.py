@@ -33,6 +33,17 @@ class SbcError(Exception):
         self.parameter = parameter
         super().__init__(f"{self.path}: {message}" if self.path is not None else message)
 
+    def __reduce__(self):
+        # pickled whole (path, parameter), as worker processes hand errors back
+        return _restore, (type(self), self.args, self.__dict__.copy())
+
+
+def _restore(cls, args, state):
+    err = Exception.__new__(cls)
+    Exception.__init__(err, *args)
+    err.__dict__.update(state)
+    return err
+
 
 class InputError(SbcError):
     """A parameter value (a command-line option or argument, for the CLI) is not acceptable."""

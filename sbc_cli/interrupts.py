@@ -17,7 +17,7 @@ import os
 import signal
 import threading
 
-__all__ = ["Interrupted", "install", "check", "requested", "resend_later", "EXIT_CODES"]
+__all__ = ["Interrupted", "install", "check", "requested", "resend_later", "call_in_child", "EXIT_CODES"]
 
 #: exit code of a command stopped by each signal (128 + its number, as shells report it)
 EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}
@@ -101,3 +101,58 @@ def check() -> None:
     """Raise :class:`Interrupted` if a signal arrived; call it between the pieces of long work."""
     if _signal_received is not None:
         _raise(_signal_received)
+
+
+def call_in_child(fn, /, *args):
+    """``fn(*args)`` in a child process, so that SIGINT and SIGTERM stop it at once.
+
+    For long calls into compiled libraries that neither release the GIL nor return between
+    pieces (manifold3d's unions and Minkowski sums): the parent only waits, calling
+    :func:`check`, and kills the child when it raises. ``fn``, its arguments, its result and
+    its exceptions must pickle. The child ignores SIGINT (a terminal sends it to the whole
+    process group; the parent decides). Forked on Linux when this process has one thread
+    (cheap: nothing is imported again), spawned otherwise (fork is not safe with threads).
+    """
+    import multiprocessing as mp
+    import sys
+
+    fork = sys.platform.startswith("linux") and threading.active_count() == 1
+    ctx = mp.get_context("fork" if fork else "spawn")
+    receive, send = ctx.Pipe(duplex=False)
+    child = ctx.Process(target=_child_main, args=(send, fn, args), daemon=True)
+    child.start()
+    send.close()
+    try:
+        while not receive.poll(0.05):
+            check()
+        try:
+            ok, value = receive.recv()
+        except EOFError:  # the child died (killed, out of memory) before it could answer
+            from .errors import SbcError
+
+            child.join()
+            raise SbcError(f"the worker process ended without a result (exit code {child.exitcode})") from None
+    except BaseException:
+        child.kill()
+        child.join()
+        raise
+    finally:
+        receive.close()
+    child.join()
+    if ok:
+        return value
+    raise value
+
+
+def _child_main(send, fn, args) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        result = (True, fn(*args))
+    except BaseException as exc:  # noqa: BLE001 - handed to the parent, which raises it
+        result = (False, exc)
+    try:
+        send.send(result)
+    except Exception as exc:  # noqa: BLE001 - an unpicklable result or exception
+        send.send((False, RuntimeError(f"{type(result[1]).__name__}: {result[1]}")) if not result[0] else (False, exc))
+    send.close()

@@ -92,9 +92,8 @@ def test_interrupted_build_map_stops_between_slabs(tmp_path):
     assert_no_leftovers(tmp_path)
 
 
-@pytest.mark.xfail(strict=False, reason="kernels not yet in bounded pieces")
 def test_interrupted_inflate_stops_within_a_second(inputs, tmp_path):
-    """Roll, pitch and yaw: minutes in the inflation of the surface (compiled and C++ code)."""
+    """Roll, pitch and yaw: minutes in manifold3d's unions (C++ holding the GIL), run in a child process."""
     args = ["--translation-m", "0.1,0.1,0.1", "--yaw-deg", "10", "--pitch-deg", "10", "--roll-deg", "10"]
     out = tmp_path / "out"
     out.mkdir()

@@ -255,6 +255,7 @@ def inflate_map(
     from ..geometry.distance import esdf_on_grid
     from ..geometry.limits import check_esdf_time
     from ..geometry.mesh import load_mesh
+    from ..interrupts import call_in_child
     from .format import read_map, sha256_file
     from .output import check_map_outputs, write_map
 
@@ -308,7 +309,8 @@ def inflate_map(
 
         progress = None  # nothing is computed
     else:
-        inflated = inflate_obstacle(obstacle, bounds, tol)
+        # in a child process: manifold3d's unions hold the GIL for seconds, out of reach of Ctrl-C
+        inflated = call_in_child(inflate_obstacle, obstacle, bounds, tol)
         check_esdf_time(grid.size, len(inflated.obstacle.faces), closed=True)
         offset = inflated.offset_m + prior_offset
         bound = inflated.offset_m - bounds.ball_m  # the ball is exact; sampling and rounding are not
