@@ -23,6 +23,8 @@ __all__ = ["Interrupted", "install", "check", "requested", "resend_later", "call
 EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}
 
 _signal_received: int | None = None
+#: True once :func:`install` set the handlers (the CLI); a library user's process is left alone
+_installed = False
 #: how many times Interrupted was raised: a re-sent signal is dropped if one was raised meanwhile
 _raised = 0
 
@@ -84,10 +86,11 @@ def resend_later(signum: int, delay_s: float = 0.02) -> None:
 
 def install() -> None:
     """Handle SIGINT and SIGTERM (from the main thread only, as Python requires); clears an earlier request."""
-    global _signal_received
+    global _signal_received, _installed
     _signal_received = None
     if threading.current_thread() is not threading.main_thread():
         return
+    _installed = True
     for sig in EXIT_CODES:
         signal.signal(sig, _handler)
 
@@ -112,9 +115,14 @@ def call_in_child(fn, /, *args):
     its exceptions must pickle. The child ignores SIGINT (a terminal sends it to the whole
     process group; the parent decides). Forked on Linux when this process has one thread
     (cheap: nothing is imported again), spawned otherwise (fork is not safe with threads).
+    Without :func:`install` (a library user's process, which keeps Python's own Ctrl-C) it is
+    a plain call: no child is started behind the caller's back.
     """
     import multiprocessing as mp
     import sys
+
+    if not _installed:
+        return fn(*args)
 
     fork = sys.platform.startswith("linux") and threading.active_count() == 1
     ctx = mp.get_context("fork" if fork else "spawn")

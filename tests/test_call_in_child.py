@@ -46,32 +46,44 @@ def test_errors_pickle_whole(err):
     assert (back.path, back.parameter, back.detail) == (err.path, err.parameter, err.detail)
 
 
-def test_result_comes_back():
+@pytest.fixture
+def installed():
+    """The CLI's handlers, restored afterwards."""
+    old = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    was = interrupts._installed
+    interrupts.install()
+    yield
+    for sig, handler in old.items():
+        signal.signal(sig, handler)
+    interrupts._signal_received = None
+    interrupts._installed = was
+
+
+def test_result_comes_back(installed):
     a = np.arange(12.0).reshape(4, 3)
     np.testing.assert_array_equal(interrupts.call_in_child(_square, a), a * a)
 
 
-def test_error_is_raised_in_the_parent_with_its_parameter():
+def test_without_install_it_is_a_plain_call(monkeypatch):
+    monkeypatch.setattr(interrupts, "_installed", False)
+    assert interrupts.call_in_child(os.getpid) == os.getpid()
+
+
+def test_error_is_raised_in_the_parent_with_its_parameter(installed):
     with pytest.raises(BoundsError) as info:
         interrupts.call_in_child(_fail)
     assert info.value.parameter == "tolerance_m"
     assert str(info.value) == "m.h5: tolerance_m must be > 0, got -1"
 
 
-def test_a_child_that_dies_is_an_error_not_a_hang():
+def test_a_child_that_dies_is_an_error_not_a_hang(installed):
     with pytest.raises(SbcError, match="exit code 7"):
         interrupts.call_in_child(_die)
 
 
-def test_interrupt_kills_the_child_promptly(monkeypatch):
-    interrupts.install()
-    try:
-        threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)).start()
-        t0 = time.monotonic()
-        with pytest.raises(interrupts.Interrupted):
-            interrupts.call_in_child(_sleep_forever)
-        assert time.monotonic() - t0 < 5.0
-    finally:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        interrupts.install.__globals__["_signal_received"] = None
+def test_interrupt_kills_the_child_promptly(installed):
+    threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)).start()
+    t0 = time.monotonic()
+    with pytest.raises(interrupts.Interrupted):
+        interrupts.call_in_child(_sleep_forever)
+    assert time.monotonic() - t0 < 5.0
