@@ -343,6 +343,8 @@ def _hard_problems(kind, seed, N, m):
 def test_first_kkt_candidate_equals_least_cost_over_all(kind, m):
     # pass 1 (the first candidate that passes KKT) only saves work: the answer is that of
     # pass 2 alone, the least-cost feasible candidate over every active set
+    import qp_reference as ref
+
     from sbc_cli.filter import qp
 
     A, b, u0, alpha = _hard_problems(kind, 100 * m + len(kind), 4000, m)
@@ -350,9 +352,9 @@ def test_first_kkt_candidate_equals_least_cost_over_all(kind, m):
     u0c = np.ascontiguousarray(u0.T)
     s = 1.0 + alpha + np.sqrt((u0c * u0c).sum(axis=0))
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        ue, fe, me = qp._enumerate(n, beta, u0c, alpha, use_ball=True)
+        ue, fe, me = ref._enumerate(n, beta, u0c, alpha, use_ball=True)
         ul, fl = np.where(me, u0c, 0.0), me.copy()
-        qp._least_cost_feasible(
+        ref._least_cost_feasible(
             n,
             beta,
             u0c,
@@ -360,7 +362,7 @@ def test_first_kkt_candidate_equals_least_cost_over_all(kind, m):
             qp.FEAS_TOL * s,
             qp.MULT_TOL * s,
             np.flatnonzero(~me),
-            qp._stages(m, True),
+            ref._stages(m, True),
             True,
             ul,
             fl,
@@ -368,6 +370,29 @@ def test_first_kkt_candidate_equals_least_cost_over_all(kind, m):
     assert (fe == fl).all()
     assert (ue[:, me] == u0c[:, me]).all()
     np.testing.assert_allclose(ue[:, fe], ul[:, fe], atol=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["random", "barrier", "parallel", "void", "integer"])
+@pytest.mark.parametrize("m", [2, 3, 4, 6])
+def test_compiled_batch_equals_the_numpy_enumeration_bit_for_bit(kind, m):
+    # solve_sbc_qp runs the compiled one-state kernel over the batch; the vectorised numpy
+    # enumeration it replaced (tests/qp_reference.py) is the oracle
+    import qp_reference as ref
+
+    A, b, u0, alpha = _hard_problems(kind, 7 * m + len(kind), 3000, m)
+    u, status = solve_sbc_qp(A, b, u0, alpha)
+    mm = max_margin(A, b, alpha)
+    # the numpy path normalises a whole batch one way (scaled if any row is zero or extreme),
+    # the kernel each problem alone: compare problems in range as one batch, the others alone
+    nrm2 = (A * A).sum(axis=2)
+    plain = ((nrm2 >= 1e-250) & (nrm2 <= 1e250)).all(axis=1)
+    groups = [np.flatnonzero(plain)] + [np.array([k]) for k in np.flatnonzero(~plain)]
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        for g in groups:
+            ur, sr = ref.solve_reference(A[g], b[g], u0[g], alpha[g])
+            assert np.array_equal(status[g], sr), g[:5]
+            assert np.array_equal(u[g], ur), g[:5]
+            assert np.array_equal(mm[g], ref.max_margin_reference(A[g], b[g], alpha[g])), g[:5]
 
 
 def test_kkt_barrier_batch():
