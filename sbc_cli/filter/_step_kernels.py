@@ -662,3 +662,73 @@ def step_on_map(buf, consts, dflat, gflat):
     out[4 + G : 4 + 4 * G] = grad.reshape(3 * G)
     out[4 + 4 * G :] = h
     return out, st, code
+
+
+@_jit
+def step_on_maps(buf, consts, table, dflat, gflat, which):
+    """``step_on_map`` with a map per gate (a filter of several maps), the same operations per gate.
+
+    Parameters
+    ----------
+    buf : (6 + 7 G,) as in ``step_on_map``.
+    consts : (10,) the 9 of ``step_from_samples``' cfg, then certified (0 or 1).
+    table : (k, 14) per map its origin (3), resolution (3), last node (3), boundary lower bound,
+        shape (3), and the index of its first node in ``dflat`` / ``gflat``.
+    dflat : (n,) float32, gflat (n, 3) float32, the values of every map, one after the other.
+    which : (G,) int64, the map of each gate (a row of ``table``).
+
+    Returns
+    -------
+    out, status, code as ``step_on_map``.
+    """
+    G = (buf.shape[0] - 6) // 7
+    out = np.empty(4 + 5 * G)
+    x0, x1, x2 = buf[0], buf[1], buf[2]
+    if not (math.isfinite(x0) and math.isfinite(x1) and math.isfinite(x2)):
+        out[:] = np.nan
+        return out, -1, 1
+    p = np.empty((G, 3))
+    rot = np.empty((G, 3, 3))
+    for j in range(G):
+        o = 6 + 7 * j
+        v0, v1, v2 = x0 - buf[o], x1 - buf[o + 1], x2 - buf[o + 2]
+        w, x, y, z = buf[o + 3], buf[o + 4], buf[o + 5], buf[o + 6]
+        R = rot[j]  # frames._rotation_of_unit
+        R[0, 0] = 1 - 2 * (y * y + z * z)
+        R[0, 1] = 2 * (x * y - w * z)
+        R[0, 2] = 2 * (x * z + w * y)
+        R[1, 0] = 2 * (x * y + w * z)
+        R[1, 1] = 1 - 2 * (x * x + z * z)
+        R[1, 2] = 2 * (y * z - w * x)
+        R[2, 0] = 2 * (x * z - w * y)
+        R[2, 1] = 2 * (y * z + w * x)
+        R[2, 2] = 1 - 2 * (x * x + y * y)
+        for a in range(3):  # x_gate = R^T (x - t), terms in order
+            p[j, a] = R[0, a] * v0 + R[1, a] * v1 + R[2, a] * v2
+    shape = np.empty(3, np.int64)
+    d = np.empty(G)
+    grad = np.empty((G, 3))
+    coll = np.zeros(G, np.bool_)
+    certified = consts[9] != 0
+    for j in range(G):  # each gate on its own map: the lookup is per point, so this equals a batch
+        t = table[which[j]]
+        for a in range(3):
+            shape[a] = np.int64(t[10 + a])
+        start = np.int64(t[13])
+        stop = start + shape[0] * shape[1] * shape[2]
+        value, g, collision, in_map = sample_map(
+            p[j : j + 1], t[0:3], t[3:6], shape, t[6:9], dflat[start:stop], gflat[start:stop], certified, t[9]
+        )
+        R = rot[j]
+        for a in range(3):  # g_world = R g_gate, as frames' einsum adds: (t0 + t2) + t1
+            grad[j, a] = (R[a, 0] * g[0, 0] + R[a, 2] * g[0, 2]) + R[a, 1] * g[0, 1]
+        inm = in_map[0]
+        col = (collision[0] and inm) or (inm and value[0] <= 0)  # contact counts as collision
+        coll[j] = col
+        d[j] = -1.0 if col else value[0]
+    u, st, margin, h, code = step_from_samples(d, grad, coll, buf[3:6].copy(), consts)
+    out[0], out[1], out[2], out[3] = u[0], u[1], u[2], margin
+    out[4 : 4 + G] = d
+    out[4 + G : 4 + 4 * G] = grad.reshape(3 * G)
+    out[4 + 4 * G :] = h
+    return out, st, code

@@ -11,13 +11,15 @@ with C = max_w (-2 d g.w) the worst case of the noise (box |w_i| <= dw_i:
 C = 2|d| sum_i |g_i| dw_i; ball |w| <= dw: C = 2|d| |g| dw) and D the optional
 discrete-time term (see ``sbc_rows``). One row per gate in view; the filter returns the
 command nearest the nominal one that satisfies every row and ||u|| <= alpha (``qp``).
+A filter may hold several maps (a gate map, a pole map, ...): each pose then names the map
+of its object, and every object in view still gives one row of the same form.
 See docs/filter.md for the derivation and the guarantees.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import NamedTuple
@@ -248,10 +250,13 @@ class SafetyFilter:
 
     Parameters
     ----------
-    dmap : object
+    dmap : object, or mapping of str to object
         Distance map with ``sample(points_gate (..., 3), certified: bool) -> MapSample``
         (fields distance (...,) [-1 in collision, else a lower bound >= 0], gradient
-        (..., 3) unit in the gate frame, collision (...,) bool, in_map (...,) bool).
+        (..., 3) unit in the gate frame, collision (...,) bool, in_map (...,) bool); or
+        several such maps by name (``{"gate": gate_map, "pole": pole_map}``), each pose then
+        naming its object's map (the ``maps`` argument of :meth:`filter` and :meth:`step`).
+        The map named ``""`` (or the only one) serves the poses that name none.
     config : FilterConfig, optional
 
     Notes
@@ -266,20 +271,78 @@ class SafetyFilter:
     """
 
     def __init__(self, dmap, config: FilterConfig | None = None):
-        if not callable(getattr(dmap, "sample", None)):
-            raise InputError("dmap must have a sample(points_gate, certified=...) method")
-        self.dmap = dmap
+        if isinstance(dmap, Mapping):
+            maps = dict(dmap)
+            if not maps:
+                raise InputError("dmap: give at least one map", parameter="dmap")
+            for name, m in maps.items():
+                if not isinstance(name, str):
+                    raise InputError(f"dmap: map names must be strings, got {name!r}", parameter="dmap")
+                if not callable(getattr(m, "sample", None)):
+                    raise InputError(f"dmap[{name!r}] must have a sample(points_gate, certified=...) method")
+            #: the maps by name (None: the filter holds the one map ``dmap``)
+            self.maps: dict | None = maps
+            #: the map of poses that name none: the one named "" or the only one (None: each pose must name one)
+            self.dmap = maps[""] if "" in maps else next(iter(maps.values())) if len(maps) == 1 else None
+        else:
+            if not callable(getattr(dmap, "sample", None)):
+                raise InputError("dmap must have a sample(points_gate, certified=...) method")
+            self.maps = None
+            self.dmap = dmap
         self.config = FilterConfig() if config is None else config
         self._step_prep = None  # step's kernel arguments, made on its first call
 
-    def _sample(self, position_world, gate_poses, active):
-        """d (N, G), grad_world (N, G, 3), collision (N, G), in_map (N, G); only ``active`` entries are sampled."""
+    @property
+    def map_names(self) -> tuple[str, ...]:
+        """The names a pose's map may be given by, in index order (``("",)`` for a filter of one map)."""
+        return ("",) if self.maps is None else tuple(self.maps)
+
+    def _map_objects(self) -> tuple:
+        return (self.dmap,) if self.maps is None else tuple(self.maps.values())
+
+    def _map_index(self, maps, G: int) -> np.ndarray | None:
+        """(G,) int64 index into :meth:`_map_objects` of each pose's map; None: every pose on ``dmap``."""
+        if maps is None:
+            if self.maps is not None and self.dmap is None:
+                raise InputError(
+                    f"this filter has several maps ({', '.join(map(repr, self.maps))}) and none named '': "
+                    "give maps, one map name per pose",
+                    parameter="maps",
+                )
+            return None
+        if isinstance(maps, (str, bytes)) or len(maps) != G:
+            raise InputError(f"maps must give one map name or index per pose ({G})", parameter="maps")
+        names = self.map_names
+        out = np.empty(G, np.int64)
+        for j, m in enumerate(maps):
+            if isinstance(m, str):
+                if m not in names:
+                    if m == "" and self.dmap is not None:  # the default map, when it has a name
+                        out[j] = next(i for i, o in enumerate(self._map_objects()) if o is self.dmap)
+                        continue
+                    known = ", ".join(repr(n) for n in names)
+                    raise InputError(f"maps[{j}]: no map named {m!r} (the filter has {known})", parameter="maps")
+                out[j] = names.index(m)
+            elif isinstance(m, (int, np.integer)) and not isinstance(m, bool) and 0 <= m < len(names):
+                out[j] = int(m)
+            else:
+                raise InputError(
+                    f"maps[{j}] must be a map name or an index < {len(names)}, got {m!r}", parameter="maps"
+                )
+        return out
+
+    def _sample(self, position_world, gate_poses, active, which=None):
+        """d (N, G), grad_world (N, G, 3), collision (N, G), in_map (N, G); only ``active`` entries are sampled.
+
+        ``which`` (G,) gives each pose's map (:meth:`_map_index`); None: ``dmap`` for all.
+        """
         N = position_world.shape[0]
         G = len(gate_poses)
         d = np.full((N, G), np.nan)
         grad = np.zeros((N, G, 3))
         coll = np.zeros((N, G), dtype=bool)
         inmap = np.zeros((N, G), dtype=bool)
+        objects = self._map_objects() if which is not None else None
         for j, pose in enumerate(gate_poses):  # loop over gates, never over states
             if not isinstance(pose, GatePose):
                 raise InputError(f"gate_poses[{j}] is not a GatePose")
@@ -295,7 +358,8 @@ class SafetyFilter:
             else:
                 raise InputError(f"gate_poses[{j}] has batch shape {pose.batch_shape}, not () or ({N},)")
             p_gate = np.broadcast_to(gate_from_world_points(position_world[idx], sub), (len(idx), 3))
-            s = self.dmap.sample(p_gate, certified=self.config.certified)
+            dmap = self.dmap if which is None else objects[which[j]]
+            s = dmap.sample(p_gate, certified=self.config.certified)
             n = len(idx)
             inm = np.broadcast_to(np.asarray(s.in_map, dtype=bool), (n,))
             col = np.broadcast_to(np.asarray(s.collision, dtype=bool), (n,)) & inm
@@ -309,7 +373,9 @@ class SafetyFilter:
             grad[idx, j] = g
         return d, grad, coll, inmap
 
-    def filter(self, position_world, u_nominal_world, gate_poses: Sequence[GatePose], active=None) -> FilterResult:
+    def filter(
+        self, position_world, u_nominal_world, gate_poses: Sequence[GatePose], active=None, maps=None
+    ) -> FilterResult:
         """Filter N states at once.
 
         Parameters
@@ -327,12 +393,16 @@ class SafetyFilter:
             Which gates are in view at each state (default: all). An inactive gate gives
             no row and no collision at that state (a replayed log whose estimate of that
             gate is stale).
+        maps : sequence of str or int, length G, optional
+            With several maps (``SafetyFilter({"gate": ..., "pole": ...})``): the map of each
+            pose, by name or index in ``map_names``. Default: every pose on the default map
+            (the one map, or the one named ``""``).
 
         Returns
         -------
         FilterResult
         """
-        blocks = self.filter_blocks(position_world, u_nominal_world, gate_poses, active)  # checks
+        blocks = self.filter_blocks(position_world, u_nominal_world, gate_poses, active, maps)  # checks
         N, G = np.shape(position_world)[0], len(gate_poses)
         if N <= _BLOCK_STATES:
             return next(blocks)[1]
@@ -351,7 +421,7 @@ class SafetyFilter:
                 whole[b] = piece
         return out
 
-    def filter_blocks(self, position_world, u_nominal_world, gate_poses: Sequence[GatePose], active=None):
+    def filter_blocks(self, position_world, u_nominal_world, gate_poses: Sequence[GatePose], active=None, maps=None):
         """:meth:`filter` block by block: yields ``(slice of states, FilterResult of them)``
         for consecutive blocks of at most 16,384 states (one block for N <= 16,384).
 
@@ -361,7 +431,8 @@ class SafetyFilter:
         only reduces the results (a replay) never holds the per-gate arrays of all states.
         The arguments are those of :meth:`filter`, and are checked before the first block.
         """
-        return self._blocks(*self._checked(position_world, u_nominal_world, gate_poses, active), gate_poses)
+        checked = self._checked(position_world, u_nominal_world, gate_poses, active)
+        return self._blocks(*checked, gate_poses, self._map_index(maps, len(gate_poses)))
 
     def _checked(self, position_world, u_nominal_world, gate_poses, active):
         """The arrays x (N, 3), u0 (N, 3), active (N, G) of :meth:`filter`'s arguments, checked."""
@@ -382,10 +453,10 @@ class SafetyFilter:
             act = np.ones((N, G), dtype=bool)
         return x, u0, act
 
-    def _blocks(self, x, u0, act, gate_poses):
+    def _blocks(self, x, u0, act, gate_poses, which=None):
         N, G = act.shape
         if N <= _BLOCK_STATES:
-            yield slice(0, N), self._filter(x, u0, gate_poses, act)
+            yield slice(0, N), self._filter(x, u0, gate_poses, act, which)
             return
         sparse = [p.batch_shape not in ((), (N,)) for p in gate_poses]
         first = np.zeros(G, np.int64)  # per sparse pose: its entry for the block's first state
@@ -399,13 +470,13 @@ class SafetyFilter:
                     first[j] += n_j
                 else:
                     poses.append(p if p.batch_shape == () else p[a:b])
-            yield slice(a, b), self._filter(x[a:b], u0[a:b], poses, act[a:b])
+            yield slice(a, b), self._filter(x[a:b], u0[a:b], poses, act[a:b], which)
 
-    def _filter(self, x, u0, gate_poses, act) -> FilterResult:
+    def _filter(self, x, u0, gate_poses, act, which=None) -> FilterResult:
         """:meth:`filter` of validated arrays."""
         cfg = self.config
         N, G = x.shape[0], len(gate_poses)
-        d, grad, coll, inmap = self._sample(x, gate_poses, act)
+        d, grad, coll, inmap = self._sample(x, gate_poses, act, which)
         rowok = act & ~coll
         # The cost grows with the rows per state: build and solve only as many rows as the
         # busiest state has live ones (live rows first, then void rows 0 >= 0).
@@ -447,7 +518,7 @@ class SafetyFilter:
             h=h,
         )
 
-    def step(self, position_world, u_nominal_world, gate_poses: Sequence[GatePose]) -> FilterResult:
+    def step(self, position_world, u_nominal_world, gate_poses: Sequence[GatePose], maps=None) -> FilterResult:
         """One state, for a control loop: :meth:`filter` of that state, in a few microseconds.
 
         Parameters
@@ -459,6 +530,8 @@ class SafetyFilter:
         gate_poses : sequence of GatePose, length G >= 0
             The gates in view, each a single pose (batch shape ``()``; a pose of batch shape
             ``(1,)`` is accepted too, on the slower path).
+        maps : sequence of str or int, length G, optional
+            Each pose's map, as in :meth:`filter`.
 
         Returns
         -------
@@ -487,10 +560,12 @@ class SafetyFilter:
         (compiles it on the very first run: about 13 s of CPU). The kernel releases the GIL.
         """
         prep = self._step_prep
-        if prep is None or prep.dmap is not self.dmap or prep.config is not self.config:
+        if prep is None or prep.dmap is not self.dmap or prep.maps is not self.maps or prep.config is not self.config:
             prep = self._prepare_step()
         x = np.asarray(position_world, dtype=np.float64)
         u0 = np.asarray(u_nominal_world, dtype=np.float64)
+        if self.maps is not None or maps is not None:
+            return self._step_maps(prep, x, u0, position_world, u_nominal_world, gate_poses, maps)
         if prep.on_map is not None and x.shape == (3,) and u0.shape == (3,):
             parts = [x, u0]
             for p in gate_poses:
@@ -512,15 +587,48 @@ class SafetyFilter:
                         out[4 + 4 * G :],
                     )
                 return self._rejected(position_world, u_nominal_world, gate_poses)
-        # any map, any pose shape: the map's own sample, then the compiled rows and QP
+        return self._step_sampled(prep, position_world, u_nominal_world, gate_poses, None, None)
+
+    def _step_sampled(self, prep, position_world, u_nominal_world, gate_poses, which, maps) -> FilterResult:
+        """:meth:`step` on any map and pose shape: the maps' own sample, then the compiled rows and QP."""
         xb, ub, act = self._checked(
             np.reshape(position_world, (1, 3)), np.reshape(u_nominal_world, (1, 3)), gate_poses, None
         )
-        d, grad, coll, _ = self._sample(xb, gate_poses, act)
+        d, grad, coll, _ = self._sample(xb, gate_poses, act, which)
         u, st, margin, h, code = prep.from_samples(d[0], grad[0], coll[0], np.array(ub[0]), prep.params)
         if code == 0:
             return FilterResult(u, _MODIFIED[st], _FEASIBLE[st], _STATUS[st], np.float64(margin), d[0], grad[0], h)
-        return self._rejected(position_world, u_nominal_world, gate_poses)
+        return self._rejected(position_world, u_nominal_world, gate_poses, maps)
+
+    def _step_maps(self, prep, x, u0, position_world, u_nominal_world, gate_poses, maps) -> FilterResult:
+        """:meth:`step` with a map per pose: one compiled call when every map is a plain ``DistanceMap``."""
+        which = self._map_index(maps, len(gate_poses))
+        if which is None:  # every pose on the default map
+            default = next(i for i, m in enumerate(self._map_objects()) if m is self.dmap)
+            which = np.full(len(gate_poses), default, np.int64)
+        if prep.on_maps is not None and x.shape == (3,) and u0.shape == (3,):
+            parts = [x, u0]
+            for p in gate_poses:
+                if not isinstance(p, GatePose) or p.position_m.ndim != 1 or p.quaternion_wxyz.ndim != 1:
+                    break
+                parts += (p.position_m, p.quaternion_wxyz)
+            else:
+                buf = np.concatenate(parts)
+                out, st, code = prep.on_maps(buf, prep.consts, prep.table, prep.dflat, prep.gflat, which)
+                if code == 0:
+                    G = len(gate_poses)
+                    return FilterResult(
+                        out[0:3],
+                        _MODIFIED[st],
+                        _FEASIBLE[st],
+                        _STATUS[st],
+                        out[3],
+                        out[4 : 4 + G],
+                        out[4 + G : 4 + 4 * G].reshape(G, 3),
+                        out[4 + 4 * G :],
+                    )
+                return self._rejected(position_world, u_nominal_world, gate_poses, maps)
+        return self._step_sampled(prep, position_world, u_nominal_world, gate_poses, which, maps)
 
     #: The earlier name of :meth:`step` (the same method).
     filter_one = step
@@ -528,7 +636,7 @@ class SafetyFilter:
     def _prepare_step(self):
         """The kernels and their constant arguments for :meth:`step`, for the current map and config."""
         from ..maps.sample import DistanceMap
-        from ._step_kernels import step_from_samples, step_on_map
+        from ._step_kernels import step_from_samples, step_on_map, step_on_maps
 
         cfg = self.config
         box = cfg.noise_box_mps
@@ -545,9 +653,20 @@ class SafetyFilter:
                 kind,
             ]
         )
-        on_map = consts = dflat = gflat = None
+        on_map = consts = dflat = gflat = on_maps = table = None
         m = self.dmap
-        if isinstance(m, DistanceMap) and type(m).sample is DistanceMap.sample:
+
+        def plain(m):
+            return isinstance(m, DistanceMap) and type(m).sample is DistanceMap.sample
+
+        if self.maps is not None:
+            if all(plain(o) for o in self.maps.values()):
+                consts, table, dflat, gflat = _maps_table(params, tuple(self.maps.values()), cfg.certified)
+                on_maps = step_on_maps
+            prep = _StepPrep(m, cfg, params, step_from_samples, None, consts, dflat, gflat, self.maps, on_maps, table)
+            self._step_prep = prep
+            return prep
+        if plain(m):
             g = m.grid
             consts = np.concatenate(
                 [
@@ -571,9 +690,10 @@ class SafetyFilter:
         state["_step_prep"] = None  # kernels and views: made again where it is unpickled
         return state
 
-    def _rejected(self, position_world, u_nominal_world, gate_poses) -> FilterResult:
+    def _rejected(self, position_world, u_nominal_world, gate_poses, maps=None) -> FilterResult:
         """:meth:`filter` of one state, for an input the kernel refused: it raises filter's error."""
-        r = self.filter(np.reshape(position_world, (1, 3)), np.reshape(u_nominal_world, (1, 3)), gate_poses)
+        x, u = np.reshape(position_world, (1, 3)), np.reshape(u_nominal_world, (1, 3))
+        r = self.filter(x, u, gate_poses, maps=maps)
         return FilterResult(*(field[0] for field in r))
 
 
@@ -585,9 +705,39 @@ class _StepPrep(NamedTuple):
     params: np.ndarray  # (9,) the rows' constants
     from_samples: object  # kernel: rows + QP from map samples
     on_map: object  # kernel: the whole step on a DistanceMap (None for another map)
-    consts: np.ndarray | None  # (23,) params + the map's grid
-    dflat: np.ndarray | None
+    consts: np.ndarray | None  # (23,) params + the map's grid; several maps: (10,) params + certified
+    dflat: np.ndarray | None  # several maps: all maps' values, one after the other
     gflat: np.ndarray | None
+    maps: dict | None = None  # the filter's maps (None: one map)
+    on_maps: object = None  # kernel: the whole step with a map per pose (several DistanceMaps)
+    table: np.ndarray | None = None  # (k, 14) per map: its grid and where its values start
+
+
+def _maps_table(params: np.ndarray, maps: tuple, certified: bool):
+    """The constants of ``step_on_maps`` for several DistanceMaps: consts (10,), table (k, 14), dflat, gflat."""
+    consts = np.concatenate([params, [1.0 if certified else 0.0]])
+    rows, offset = [], 0
+    for m in maps:
+        g = m.grid
+        rows.append(
+            np.concatenate(
+                [
+                    np.asarray(g.origin_m, dtype=np.float64),
+                    np.asarray(g.resolution_m, dtype=np.float64),
+                    np.asarray(g.upper_m, dtype=np.float64),
+                    [float(m.boundary_lower_m)],
+                    np.asarray(g.shape, dtype=np.float64),
+                    [float(offset)],
+                ]
+            )
+        )
+        offset += m.distance.size
+    if len(maps) == 1:  # no copy of the values of one map
+        dflat, gflat = maps[0].distance.reshape(-1), maps[0].gradient.reshape(-1, 3)
+    else:
+        dflat = np.concatenate([m.distance.reshape(-1) for m in maps])
+        gflat = np.concatenate([m.gradient.reshape(-1, 3) for m in maps])
+    return consts, np.array(rows), dflat, gflat
 
 
 # numpy scalars of a batch's row, by status

@@ -103,6 +103,14 @@ class FlightLog:
     skipped : dict, topic -> messages skipped (non-finite values or undecodable)
     metadata : dict, MCAP metadata records, name -> {key: value}
     warnings : tuple of str, what was not read and why
+    fixed_gate_id : (f,) int64, gates whose pose holds for the whole log (a track file, static
+        TF), empty by default
+    fixed_gate_position_m : (f, 3) float64, world frame
+    fixed_gate_quat_xyzw : (f, 4) float64, gate-to-world rotation
+    fixed_gate_translation_bound_m : (f, 3) float64, error half-widths along the gate's axes
+        (NaN: unknown)
+    fixed_gate_yaw_bound_deg : (f,) float64 (NaN: unknown)
+    gate_map : dict, gate id -> the name of its object's map (``""`` or absent: the default map)
     """
 
     path: Path
@@ -129,6 +137,12 @@ class FlightLog:
     skipped: dict[str, int] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
+    fixed_gate_id: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    fixed_gate_position_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    fixed_gate_quat_xyzw: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    fixed_gate_translation_bound_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    fixed_gate_yaw_bound_deg: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    gate_map: dict[int, str] = field(default_factory=dict)
 
     @property
     def has_truth(self) -> bool:

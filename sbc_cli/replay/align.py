@@ -6,6 +6,13 @@ estimate older than ``max_age_s`` (default 0.25 s) is stale: a command without a
 pose is skipped and counted; a gate without a fresh estimate gives no row at that step.
 Gate estimates relative to the drone are placed in the world with the drone pose of the
 same step. Commands in the body frame are rotated to the world with the drone's orientation.
+
+Fixed gates (``FlightLog.fixed_gate_*``: a track file, a static TF frame) hold for the whole
+log: such a gate is in view at every step, with its one world pose (a single pose, never
+copied per step). A gate id that is both fixed and estimated is filtered with its estimate
+where the estimate is fresh and with its fixed pose otherwise: the log's live estimate is the
+better knowledge while it lasts, and the track still says where the gate is when it is stale,
+so the gate never drops out of the filter.
 """
 
 from __future__ import annotations
@@ -36,8 +43,11 @@ class Aligned:
     stale_steps: int
     cmd_index: np.ndarray  # (k,) index into the log's commands
     # per gate, its world pose at the steps where it is active, in step order:
-    # positions (n_j, 3) and quaternions (n_j, 4); the dense views below are built on demand
+    # positions (n_j, 3) and quaternions (n_j, 4), or one pose (3,), (4,) for a fixed gate
+    # (active at every step); the dense views below are built on demand
     gate_world: list = field(default_factory=list)
+    gate_map: tuple = ()  # (G,) str, the name of each gate's map ("" the default map)
+    gate_fixed: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # (G,) a fixed pose is known
 
     @property
     def gate_position_m(self) -> np.ndarray:
@@ -86,12 +96,18 @@ def align(flight, max_age_s: float = 0.25) -> Aligned:
     u = _rows_at(flight.cmd_velocity_mps, keep)
     if flight.cmd_frame == "body":
         u = rotate_rows(q, u)
-    ids = np.unique(flight.gate_id) if len(flight.gate_id) else np.zeros(0, np.int64)
+    fixed_ids, fixed_pos, fixed_quat = _fixed_gates(flight)
+    ids = np.union1d(np.asarray(flight.gate_id, np.int64), fixed_ids)
     k, G = len(t), len(ids)
     world = []
     active = np.zeros((k, G), bool)
     for j, gid in enumerate(ids):  # loop over gates, never over steps
+        f = np.flatnonzero(fixed_ids == gid)
         sel = np.flatnonzero(flight.gate_id == gid)
+        if len(f) and not len(sel):  # fixed only: in view at every step, one pose
+            active[:, j] = True
+            world.append((fixed_pos[f[0]], fixed_quat[f[0]]))
+            continue
         times = flight.gate_time_ns[sel]
         est = []  # the estimate at each step where the gate is in view (usually few gates are)
         for s in range(0, k, _BLOCK):  # blocks of steps: the temporaries stay small
@@ -105,8 +121,39 @@ def align(flight, max_age_s: float = 0.25) -> Aligned:
             live = np.flatnonzero(active[:, j])
             pos = _in_blocks(lambda i, p: x[i] + rotate_rows(q[i], p), live, pos, width=3)
             quat = _in_blocks(lambda i, r: concatenate_quaternions(q[i], r), live, quat, width=4)
+        if len(f):  # fixed and estimated: the estimate where fresh, the fixed pose elsewhere
+            fresh = active[:, j]
+            pos_all, quat_all = np.empty((k, 3)), np.empty((k, 4))
+            pos_all[fresh], quat_all[fresh] = pos, quat
+            pos_all[~fresh], quat_all[~fresh] = fixed_pos[f[0]], fixed_quat[f[0]]
+            pos, quat = pos_all, quat_all
+            active[:, j] = True
         world.append((pos, quat))
-    return Aligned(t, x, q, u, ids, active, int(len(tc) - len(keep)), keep, world)
+    gate_map = tuple(str(flight.gate_map.get(int(gid), "")) for gid in ids)
+    fixed = np.isin(ids, fixed_ids)
+    return Aligned(t, x, q, u, ids, active, int(len(tc) - len(keep)), keep, world, gate_map, fixed)
+
+
+def _fixed_gates(flight) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The log's fixed gates: ids (f,), world positions (f, 3), unit quaternions wxyz (f, 4), read-only.
+
+    LogError on a repeated id, and on a non-finite or zero-length pose (naming the gate).
+    """
+    ids = np.asarray(getattr(flight, "fixed_gate_id", np.zeros(0)), dtype=np.int64).reshape(-1)
+    if not len(ids):
+        return ids, np.zeros((0, 3)), np.zeros((0, 4))
+    pos = np.asarray(flight.fixed_gate_position_m, dtype=float).reshape(len(ids), 3)
+    quat = np.asarray(flight.fixed_gate_quat_xyzw, dtype=float).reshape(len(ids), 4)[:, WXYZ_COLUMNS_OF_XYZW]
+    if len(np.unique(ids)) != len(ids):
+        raise LogError("fixed gates repeat a gate id", flight.path)
+    norm = np.linalg.norm(quat, axis=1)
+    bad = ~(np.isfinite(pos).all(axis=1) & np.isfinite(quat).all(axis=1) & (norm > 1e-12))
+    if bad.any():
+        raise LogError(f"fixed gate {int(ids[bad][0])} has a non-finite position or zero quaternion", flight.path)
+    quat = quat / norm[:, None]
+    for a in (pos, quat):
+        a.flags.writeable = False
+    return ids, pos, quat
 
 
 def active_poses(al: Aligned) -> list[GatePose]:
