@@ -29,6 +29,7 @@ __all__ = [
     "quaternion_xyzw_from_yaw",
     "concatenate_quaternions",
     "matrix_from_rpy",
+    "quaternion_wxyz_from_rpy",
     "matrix_from_axis_angle",
     "rotate_z",
     "gate_from_world_points",
@@ -138,6 +139,20 @@ def matrix_from_rpy(rpy_rad) -> np.ndarray:
             [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
             [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
             [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def quaternion_wxyz_from_rpy(rpy_rad) -> np.ndarray:
+    """q = qz(yaw) qy(pitch) qx(roll) (4,) wxyz of fixed-axis roll, pitch, yaw (rad), as ``matrix_from_rpy``."""
+    r, p, y = (0.5 * float(a) for a in rpy_rad)
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array(
+        [
+            cy * cp * cr + sy * sp * sr,
+            cy * cp * sr - sy * sp * cr,
+            cy * sp * cr + sy * cp * sr,
+            sy * cp * cr - cy * sp * sr,
         ]
     )
 

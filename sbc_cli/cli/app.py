@@ -498,9 +498,20 @@ def query_cmd(
 @command("replay")
 def replay_cmd(
     logs: Annotated[list[Path], typer.Argument(help="Flight log(s) (.mcap).")],
-    map_path: Annotated[Path, typer.Option("--map", help="Map (.h5), usually the inflated one.")] = Path(
-        "maps/gate-inflated.h5"
-    ),
+    map_specs: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--map",
+            help="Map (.h5), usually the inflated one, for every object that names none (default "
+            "maps/gate-inflated.h5); repeat as --map NAME=PATH for the maps a track names (e.g. pole=maps/pole.h5).",
+        ),
+    ] = None,
+    track: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--track", help="Track file (sbc TOML/YAML or an lsy_drone_racing level): gates for the whole log."
+        ),
+    ] = None,
     out: Annotated[
         Path | None, typer.Option("-o", "--out", help="Output log with safe commands (one log only).")
     ] = None,
@@ -547,7 +558,8 @@ def replay_cmd(
     shape = parse_body(body) if body else None
     guards.check_all("--body", shape.size_m if shape else None)
     config = filter_config(gamma, radius_m, alpha_mps, noise_box_mps, noise_ball_mps)
-    _check_replay_outputs(logs, map_path, out, report, plot, out_dir, dask)
+    map_path, track_path = _replay_maps(map_specs), _single("--track", track)
+    _check_replay_outputs(logs, map_path, out, report, plot, out_dir, dask, track_path)
     topics = LogTopics(pose=pose_topic, command=cmd_topic, gate=gate_topic or None, truth=truth_topic or None)
     disable = as_json or not err_console.is_terminal
     with render.progress_bar("replaying", err_console, disable=disable, counts=True) as bar:
@@ -556,14 +568,46 @@ def replay_cmd(
             logs, map_path, out=out, report_path=report, plot_path=plot, out_dir=out_dir, topics=topics,
             config=config, max_age_s=max_age_s, body=shape, closed_loop=closed_loop,
             force=force, cmd_frame=cmd_frame, jobs=jobs, dask_address=dask,
-            progress=_progress(bar, task),
+            progress=_progress(bar, task), track=track_path,
         )  # fmt: skip
     render.show_replay(reports, console, as_json)
 
 
-def _check_replay_outputs(logs, map_path, out, report, plot, out_dir, dask) -> None:
-    """Refuse outputs that are inputs (logs, the map) or each other, explicit or named in ``--out-dir``."""
-    inputs = {"map_path": map_path}
+# --map PATH (the default map) and --map NAME=PATH (a track's named maps), --track FILE
+_DEFAULT_REPLAY_MAP = Path("maps/gate-inflated.h5")
+
+
+def _replay_maps(specs: list[str] | None) -> dict[str, Path]:
+    """``{name: path}`` of the ``--map`` values, the default map under ``""`` (maps/gate-inflated.h5 unless given)."""
+    import re
+
+    maps: dict[str, Path] = {}
+    for spec in specs or []:
+        name, eq, rest = spec.partition("=")
+        # NAME=PATH when the part before '=' is a map name (no '/' or '.h5'): a path may hold '=' too
+        if eq and re.fullmatch(r"[A-Za-z0-9_-]{1,64}", name) and rest:
+            key, path = name, rest
+        else:
+            key, path = "", spec
+        if key in maps:
+            which = "--map PATH (the default map)" if key == "" else f"--map {key}=..."
+            raise InputError(f"{which} is given twice", parameter="map_path")
+        maps[key] = Path(path)
+    maps.setdefault("", _DEFAULT_REPLAY_MAP)
+    return maps
+
+
+def _single(flag: str, values: list | None):
+    """The one value of an option that takes one (typer would keep the last of several silently)."""
+    if values and len(values) > 1:
+        raise InputError(f"{flag} is given {len(values)} times; give it once")
+    return values[0] if values else None
+
+
+def _check_replay_outputs(logs, map_path, out, report, plot, out_dir, dask, track=None) -> None:
+    """Refuse outputs that are inputs (logs, the maps, the track) or each other, explicit or named in ``--out-dir``."""
+    inputs = {"map_path" if not name else f"map {name}": p for name, p in map_path.items()}
+    inputs["track"] = track
     if len(logs) == 1 and out_dir is None and dask is None:
         guards.check_outputs(
             "replay", {"out": out, "report_path": report, "plot_path": plot}, {"log": logs[0], **inputs}

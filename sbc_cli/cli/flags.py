@@ -104,6 +104,9 @@ PARAMETER_FLAGS: dict[str, dict[str, str]] = {
         "dask_address": "--dask",
         "force": "--force",
         **_FILTER,
+        # track files and several maps (s5-track)
+        "track": "--track",
+        "maps": "--map",
     },
     "simulate": {
         "out_path": "--out",

@@ -13,6 +13,7 @@ import contextlib
 import dataclasses
 import json
 import warnings
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -21,9 +22,20 @@ import numpy as np
 from ..errors import InputError
 from .align import Aligned, active_poses, align
 from .report import ReplayReport, summarize
+from .track import check_map_name, flight_with_track, read_track
 from .truth import BodyShape, truth_clearance
 
-__all__ = ["GateStats", "FilteredSteps", "filter_aligned", "replay_log", "replay_many"]
+__all__ = [
+    "GateStats",
+    "FilteredSteps",
+    "filter_aligned",
+    "replay_log",
+    "replay_many",
+    "map_paths_by_name",
+    "check_maps_given",
+    "load_maps",
+    "describe_maps",
+]
 
 
 @dataclass(frozen=True)
@@ -64,7 +76,8 @@ def filter_aligned(filt, al: Aligned) -> FilteredSteps:
     modified, feasible = np.empty(k, bool), np.empty(k, bool)
     corr, d_min, h_min = np.empty(k), np.empty(k), np.empty(k)
     in_view, bound, closest = np.zeros(G, np.int64), np.zeros(G, np.int64), np.full(G, np.inf)
-    blocks = filt.filter_blocks(al.position_m, al.u_nominal_world, active_poses(al), active=al.gate_active)
+    maps = al.gate_map if getattr(filt, "maps", None) is not None and al.gate_map else None
+    blocks = filt.filter_blocks(al.position_m, al.u_nominal_world, active_poses(al), active=al.gate_active, maps=maps)
     for b, r in blocks:
         act = al.gate_active[b]
         u[b], status[b], margin[b] = r.u, r.status, r.margin
@@ -107,10 +120,13 @@ def _closed_loop(filt, al: Aligned) -> np.ndarray:
     x[0] = al.position_m[0]
     dt = np.diff(al.time_ns) / 1e9
     gp, gq = al.gate_position_m, al.gate_quat_wxyz  # dense views, built once
+    several = getattr(filt, "maps", None) is not None and al.gate_map
     for i in range(k - 1):  # sequential by nature: each state depends on the last command
-        poses = [GatePose(gp[i, j], gq[i, j]) for j in np.flatnonzero(al.gate_active[i])]
+        live = np.flatnonzero(al.gate_active[i])
+        poses = [GatePose(gp[i, j], gq[i, j]) for j in live]
         if poses:
-            r = filt.filter(x[i : i + 1], al.u_nominal_world[i : i + 1], poses)
+            maps = [al.gate_map[j] for j in live] if several else None
+            r = filt.filter(x[i : i + 1], al.u_nominal_world[i : i + 1], poses, maps=maps)
             u = r.u[0]
         else:
             u = al.u_nominal_world[i]
@@ -132,13 +148,19 @@ def replay_log(
     force: bool = False,
     cmd_frame: str | None = None,
     progress=None,
+    track=None,
 ) -> ReplayReport:
     """Replay ``log_path`` through the filter with the map ``map_path`` (see the module docstring).
 
     Parameters
     ----------
-    log_path, map_path : str or Path
-        The flight log (.mcap) and the distance map (.h5), usually the inflated one.
+    log_path : str or Path
+        The flight log (.mcap).
+    map_path : str or Path, or mapping of str to str or Path
+        The distance map (.h5), usually the inflated one; or maps by name (``{"": gate.h5,
+        "pole": pole.h5}``), the one named ``""`` serving every object that names no map. Only
+        the maps the log's objects use are read; one they use but that is not given is an
+        InputError naming it.
     out, report_path, plot_path : str or Path, optional
         The output log (input messages plus safe commands, diagnostics and arrows), the
         report JSON and the figure.
@@ -156,6 +178,9 @@ def replay_log(
         Override the frame of the logged commands.
     progress : callable, optional
         ``progress(done, total)`` is called as the output log is written (steps).
+    track : str or Path, optional
+        A track file (:mod:`.track`): its gates and objects hold for the whole log, each with
+        its map; without true gate poses in the log, its gates are the truth.
     """
     from ..atomic import atomic_path, check_writable
     from ..filter.barrier import FilterConfig, SafetyFilter
@@ -171,8 +196,18 @@ def replay_log(
         raise InputError(f"cmd_frame must be 'world' or 'body', got {cmd_frame!r}", parameter="cmd_frame")
     config = config or FilterConfig()
     topics = topics or DEFAULT_TOPICS
-    dmap = DistanceMap.load(map_path)
+    map_paths = map_paths_by_name(map_path)
+    track_read = read_track(track) if track is not None else None
+    needed = {o.map: o.id for o in track_read.objects} if track_read is not None else {"": None}
+    check_maps_given(map_paths, needed, track_read.path if track_read is not None else None)
+    loaded: dict = {}  # the maps are read (and checked) before the log, as with one map
+    load_maps(map_paths, needed, DistanceMap.load, loaded)
     flight = read_log(log_path, topics)
+    if track_read is not None:
+        flight = flight_with_track(flight, track_read)
+    used = {flight.gate_map.get(int(g), "") for g in np.union1d(flight.gate_id, flight.fixed_gate_id)} or {""}
+    check_maps_given(map_paths, {name: None for name in used})  # an estimated gate the track does not list
+    dmap = load_maps(map_paths, used, DistanceMap.load, loaded)
     for problem in flight.warnings:
         warnings.warn(f"{log_path}: {problem}", LogWarning, stacklevel=2)
     if cmd_frame is not None:
@@ -192,7 +227,7 @@ def replay_log(
         del flight
         filt = SafetyFilter(dmap, config)
         filtered = filter_aligned(filt, al)
-        rep = summarize(log_path, map_path, al, t_s, filtered)
+        rep = summarize(log_path, describe_maps(map_paths), al, t_s, filtered)
         rep.skipped_nonfinite, rep.warnings, rep.truth = dict(skipped), list(problems), truth
         loop = None
         if closed_loop:
@@ -215,6 +250,47 @@ def replay_log(
         with atomic_path(report_path, force=force) as tmp:
             tmp.write_text(json.dumps(asdict(rep), indent=2, default=float))
     return rep
+
+
+def map_paths_by_name(map_path) -> dict[str, Path]:
+    """``{name: path}`` of ``replay_log``'s ``map_path``: one path is the default map ``""``."""
+    if isinstance(map_path, Mapping):
+        if not map_path:
+            raise InputError("map_path: no map given", parameter="map_path")
+        return {check_map_name(k, "map_path"): Path(v) for k, v in map_path.items()}
+    return {"": Path(map_path)}
+
+
+def check_maps_given(map_paths: dict, used: dict, path=None) -> None:
+    """InputError naming the first map name in ``used`` (name -> an object id or None) not in ``map_paths``."""
+    for name in sorted(used):
+        if name not in map_paths:
+            gid = used[name]
+            what = "the default map (objects that name none)" if name == "" else f"the map {name!r}"
+            whose = f" (object {gid})" if gid is not None else ""
+            given = ", ".join(repr(n) if n else "default" for n in map_paths)
+            raise InputError(f"{what} is used{whose} but not given (given: {given})", path, parameter="map_path")
+
+
+def load_maps(map_paths: dict, used, load, loaded: dict | None = None):
+    """The map (one name used) or ``{name: map}`` (several) for ``SafetyFilter``; each file read once
+    (``loaded``: resolved path -> map, the files read so far)."""
+    loaded = {} if loaded is None else loaded
+    maps = {}
+    for name in sorted(used):
+        p = map_paths[name]
+        key = p.resolve() if p.exists() else p
+        if key not in loaded:
+            loaded[key] = load(p)
+        maps[name] = loaded[key]
+    return next(iter(maps.values())) if set(maps) == {""} else maps
+
+
+def describe_maps(map_paths: dict) -> str:
+    """The report's ``map``: the path, or ``name=path`` items for several."""
+    if set(map_paths) == {""}:
+        return str(map_paths[""])
+    return ", ".join(str(p) if not n else f"{n}={p}" for n, p in map_paths.items())
 
 
 def _replay_job(task, _context=None):
