@@ -202,14 +202,18 @@ def replay_log(
     check_maps_given(map_paths, needed, track_read.path if track_read is not None else None)
     loaded: dict = {}  # the maps are read (and checked) before the log, as with one map
     load_maps(map_paths, needed, DistanceMap.load, loaded)
-    flight = read_log(log_path, topics)
     if track_read is not None:
-        flight = flight_with_track(flight, track_read)
+        flight = flight_with_track(_read_gates_optional(log_path, topics, read_log), track_read)
+    else:
+        flight = read_log(log_path, topics)
     used = {flight.gate_map.get(int(g), "") for g in np.union1d(flight.gate_id, flight.fixed_gate_id)} or {""}
     check_maps_given(map_paths, {name: None for name in used})  # an estimated gate the track does not list
     dmap = load_maps(map_paths, used, DistanceMap.load, loaded)
     for problem in flight.warnings:
         warnings.warn(f"{log_path}: {problem}", LogWarning, stacklevel=2)
+    track_problems = [f"{track_read.path}: {w}" for w in track_read.warnings] if track_read is not None else []
+    for problem in track_problems:
+        warnings.warn(problem, LogWarning, stacklevel=2)
     if cmd_frame is not None:
         flight = dataclasses.replace(flight, cmd_frame=cmd_frame)
     # the output's copy of the input runs in a thread while the filter works
@@ -228,7 +232,7 @@ def replay_log(
         filt = SafetyFilter(dmap, config)
         filtered = filter_aligned(filt, al)
         rep = summarize(log_path, describe_maps(map_paths), al, t_s, filtered)
-        rep.skipped_nonfinite, rep.warnings, rep.truth = dict(skipped), list(problems), truth
+        rep.skipped_nonfinite, rep.warnings, rep.truth = dict(skipped), list(problems) + track_problems, truth
         loop = None
         if closed_loop:
             loop = _closed_loop(filt, al)
@@ -250,6 +254,18 @@ def replay_log(
         with atomic_path(report_path, force=force) as tmp:
             tmp.write_text(json.dumps(asdict(rep), indent=2, default=float))
     return rep
+
+
+def _read_gates_optional(log_path, topics, read_log):
+    """``read_log``, where the track says where the gates are: a log without the gate topic is read without it."""
+    from ..errors import LogError
+
+    try:
+        return read_log(log_path, topics)
+    except LogError as e:
+        if topics.gate is None or not e.detail.startswith("no gate messages"):
+            raise
+    return read_log(log_path, topics._replace(gate=None))
 
 
 def map_paths_by_name(map_path) -> dict[str, Path]:

@@ -373,7 +373,6 @@ def flight_with_track(flight, track: Track):
         fixed_gate_translation_bound_m=np.array([o.translation_bound_m for o in objs], dtype=float).reshape(-1, 3),
         fixed_gate_yaw_bound_deg=np.array([o.rpy_bound_deg[2] for o in objs], dtype=float),
         gate_map={**flight.gate_map, **{o.id: o.map for o in objs}},
-        warnings=tuple(flight.warnings) + tuple(f"{track.path}: {w}" for w in track.warnings),
     )
     if not flight.has_truth and track.source == "sbc":
         gates = np.array([o.kind == "gate" for o in objs], dtype=bool)
