@@ -27,6 +27,8 @@ states within 2.5 m of a gate, nominal commands |u0| <= 4 m/s, default ``FilterC
 * ``SafetyFilter.filter`` with N = 1 (what ``filter_one`` was before ``step``);
 * ``SafetyFilter.filter`` of all 2,000 states at once, per state (one pose per gate for all
   the states: the batched figure a replay gets);
+* with several maps: a filter holding the gate map and a pole map (``--pole 0.05,3``), 4
+  objects in view (gate, pole, gate, pole), ``step`` and the batched ``filter``;
 
 each the median of 7 runs of the loop (wall clock, and CPU time as a check on a shared
 machine), printed with the ratios. ``step`` must equal ``filter`` with N = 1 exactly, on every
@@ -233,6 +235,8 @@ def bench_step(seed, k=2000):
         path = Path(tmp) / "gate.h5"
         build_map(path, bounds_m=STANDARD_BOUNDS_M, resolution_m=0.05)
         dmap = DistanceMap.load(path)
+        build_map(Path(tmp) / "pole.h5", pole=(0.05, 3.0), resolution_m=0.05, padding_m=1.0)
+        pole = DistanceMap.load(Path(tmp) / "pole.h5")
     f = SafetyFilter(dmap, FilterConfig())
     rng = np.random.default_rng(seed)
     print(f"one state per call: {k} random states, standard 0.05 m map, default FilterConfig (seed {seed})")
@@ -264,6 +268,32 @@ def bench_step(seed, k=2000):
         rows[G] = (t_step, t_f1, t_batch)
         names = ", ".join(f"{s.name.lower()} {c}" for s, c in zip(FilterStatus, status, strict=True))
         print(f"  {G} gate{'s' if G > 1 else ''}: {names}; step == filter (N = 1) on every field: {same}/{k}")
+    # several maps: 4 objects in view, gate - pole - gate - pole, one filter holding both maps
+    fm = SafetyFilter({"gate": dmap, "pole": pole}, FilterConfig())
+    names = ["gate", "pole", "gate", "pole"]
+    x, u0, per_state, shared = step_states(rng, k, 4)
+    xs, us = list(x), list(u0)
+    fm.step(xs[0], us[0], per_state[0], maps=names)
+    same_m = sum(
+        all(
+            np.array_equal(p, q[0], equal_nan=True)
+            for p, q in zip(
+                fm.step(xs[i], us[i], per_state[i], maps=names),
+                fm.filter(x[i : i + 1], u0[i : i + 1], per_state[i], maps=names),
+                strict=True,
+            )
+        )
+        for i in range(k)
+    )
+    print(f"  4 objects on 2 maps (gate, pole): step == filter (N = 1) on every field: {same_m}/{k}")
+
+    def loop_maps(xs=xs, us=us, ps=per_state):
+        step = fm.step
+        for i in range(k):
+            step(xs[i], us[i], ps[i], maps=names)
+
+    t_maps = _median_per_call(loop_maps, k)
+    t_maps_batch = _median_per_call(lambda: fm.filter(x, u0, shared, maps=names), k)
     t_pose = _median_per_call(lambda: [GatePose.from_yaw([1.0, 2.0, 3.0], 0.5) for _ in range(k)], k)
     print("per call, median of 7 runs (wall / CPU)")
     for G, (t_step, t_f1, t_batch) in rows.items():
@@ -277,6 +307,11 @@ def bench_step(seed, k=2000):
             f"           filter, N = {k}, per state {t_batch[0] * 1e6:6.2f} / {t_batch[1] * 1e6:8.2f} us"
             f"   step / batched = {t_step[0] / t_batch[0]:.1f} (CPU {t_step[1] / t_batch[1]:.1f})"
         )
+    print(
+        f"  4 objects, 2 maps step              {t_maps[0] * 1e6:8.2f} / {t_maps[1] * 1e6:8.2f} us"
+        f"   vs 4 gates on one map {t_maps[0] / rows[4][0][0]:.2f}x"
+    )
+    print(f"           filter, N = {k}, per state {t_maps_batch[0] * 1e6:6.2f} / {t_maps_batch[1] * 1e6:8.2f} us")
     print(f"  (the caller's GatePose.from_yaw, per pose: {t_pose[0] * 1e6:.2f} / {t_pose[1] * 1e6:.2f} us)")
     print("targets")
     for name, ok in [

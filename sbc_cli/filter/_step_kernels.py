@@ -710,22 +710,45 @@ def step_on_maps(buf, consts, table, dflat, gflat, which):
     grad = np.empty((G, 3))
     coll = np.zeros(G, np.bool_)
     certified = consts[9] != 0
-    for j in range(G):  # each gate on its own map: the lookup is per point, so this equals a batch
-        t = table[which[j]]
+    value = np.empty(G)
+    g = np.empty((G, 3))
+    collision = np.empty(G, np.bool_)
+    in_map = np.empty(G, np.bool_)
+    for m in range(table.shape[0]):  # one lookup per map, of its gates' points (the lookup is per point)
+        n = 0
+        for j in range(G):
+            if which[j] == m:
+                n += 1
+        if n == 0:
+            continue
+        pts = np.empty((n, 3))
+        i = 0
+        for j in range(G):
+            if which[j] == m:
+                pts[i] = p[j]
+                i += 1
+        t = table[m]
         for a in range(3):
             shape[a] = np.int64(t[10 + a])
         start = np.int64(t[13])
         stop = start + shape[0] * shape[1] * shape[2]
-        value, g, collision, in_map = sample_map(
-            p[j : j + 1], t[0:3], t[3:6], shape, t[6:9], dflat[start:stop], gflat[start:stop], certified, t[9]
+        v, gg, c, im = sample_map(
+            pts, t[0:3], t[3:6], shape, t[6:9], dflat[start:stop], gflat[start:stop], certified, t[9]
         )
+        i = 0
+        for j in range(G):
+            if which[j] == m:
+                value[j], collision[j], in_map[j] = v[i], c[i], im[i]
+                g[j, 0], g[j, 1], g[j, 2] = gg[i, 0], gg[i, 1], gg[i, 2]
+                i += 1
+    for j in range(G):
         R = rot[j]
         for a in range(3):  # g_world = R g_gate, as frames' einsum adds: (t0 + t2) + t1
-            grad[j, a] = (R[a, 0] * g[0, 0] + R[a, 2] * g[0, 2]) + R[a, 1] * g[0, 1]
-        inm = in_map[0]
-        col = (collision[0] and inm) or (inm and value[0] <= 0)  # contact counts as collision
+            grad[j, a] = (R[a, 0] * g[j, 0] + R[a, 2] * g[j, 2]) + R[a, 1] * g[j, 1]
+        inm = in_map[j]
+        col = (collision[j] and inm) or (inm and value[j] <= 0)  # contact counts as collision
         coll[j] = col
-        d[j] = -1.0 if col else value[0]
+        d[j] = -1.0 if col else value[j]
     u, st, margin, h, code = step_from_samples(d, grad, coll, buf[3:6].copy(), consts)
     out[0], out[1], out[2], out[3] = u[0], u[1], u[2], margin
     out[4 : 4 + G] = d
