@@ -468,13 +468,15 @@ def test_replay_refuses_a_map_the_track_names_but_is_not_given(tmp_path, two_map
     gate_path, _ = two_maps
     level = lsy_level(tmp_path / "level2.toml")
     log = plain_log(tmp_path / "log.mcap", [[0.0, 0.0, 1.0]] * 5)
-    with pytest.raises(InputError, match=r"the map 'pole' is used \(object 103\) but not given") as e:
+    with pytest.raises(
+        InputError, match=r"the map 'pole' is used \(object 103\) but not given: map_path has no 'pole'"
+    ) as e:
         replay_log(log, gate_path, track=level)
     assert e.value.parameter == "map_path"
     # the CLI: one line, non-zero, naming the map; --track and --map NAME once each
     runner = CliRunner()
     out = runner.invoke(app, ["replay", str(log), "--map", str(gate_path), "--track", str(level)])
-    assert out.exit_code != 0 and "'pole'" in out.output and "Traceback" not in out.output
+    assert out.exit_code != 0 and "--map has no 'pole'" in out.output and "Traceback" not in out.output
     out = runner.invoke(app, ["replay", str(log), "--track", str(level), "--track", str(level)])
     assert out.exit_code != 0 and "--track is given 2 times" in out.output
     out = runner.invoke(app, ["replay", str(log), "--map", "pole=a.h5", "--map", "pole=b.h5"])

@@ -285,7 +285,12 @@ def check_maps_given(map_paths: dict, used: dict, path=None) -> None:
             what = "the default map (objects that name none)" if name == "" else f"the map {name!r}"
             whose = f" (object {gid})" if gid is not None else ""
             given = ", ".join(repr(n) if n else "default" for n in map_paths)
-            raise InputError(f"{what} is used{whose} but not given (given: {given})", path, parameter="map_path")
+            missing = "no default map" if name == "" else f"no {name!r}"
+            raise InputError(
+                f"{what} is used{whose} but not given: map_path has {missing} (given: {given})",
+                path,
+                parameter="map_path",
+            )
 
 
 def load_maps(map_paths: dict, used, load, loaded: dict | None = None):
