@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 from typer.testing import CliRunner
 
@@ -339,6 +341,11 @@ def test_sizes_are_bounded(tmp_path):
         read_track(tmp_path / "missing.toml")
     with pytest.raises(InputError, match="not valid YAML"):
         read_track(write(tmp_path, "gates: [1, 2", "t.yaml"))
+    for name, text in [("deep.toml", "a = " + "[" * 100_000 + "]" * 100_000), ("deep.yaml", "[" * 100_000)]:
+        with pytest.raises(InputError, match="nested too deeply"):
+            read_track(write(tmp_path, text, name))
+    with pytest.raises(InputError, match="not valid TOML"):
+        read_track(write(tmp_path, b"\xff\xfe".decode("latin-1"), "bin.toml"))
 
 
 # ---------------------------------------------------------------------- a log with a track
@@ -496,3 +503,56 @@ def test_cli_replay_with_track_and_named_maps(tmp_path, two_maps):
     assert rep["per_gate"]["100"]["steps_in_view"] == 20
     # the drone stands 0 m beside pole 0's axis: inside it, every step in collision
     assert rep["collision_status_steps"] == 20
+
+
+# ------------------------------------------------------------------- never an internal error
+
+_leaf = st.one_of(
+    st.none(), st.booleans(), st.integers(-(2**40), 2**40), st.floats(allow_nan=True), st.text(max_size=5)
+)
+_value = st.recursive(_leaf, lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=8), c, max_size=4))
+_keys = st.sampled_from(
+    ["id", "position_m", "yaw_deg", "rpy_rad", "quat_xyzw", "map", "bounds", "translation_m", "pos", "rpy", "x"]
+)
+_entry = st.dictionaries(_keys, _value, max_size=6)
+_sbc = st.fixed_dictionaries(
+    {}, optional={"gates": st.lists(_entry, max_size=3), "objects": st.lists(_entry, max_size=3)}
+)
+_lsy = st.fixed_dictionaries(
+    {
+        "env": st.fixed_dictionaries(
+            {
+                "track": st.dictionaries(
+                    st.sampled_from(["gates", "obstacles", "randomize"]),
+                    _value | st.lists(_entry, max_size=3),
+                    max_size=3,
+                )
+            },
+            optional={
+                "randomizations": st.dictionaries(
+                    st.sampled_from(["gate_pos", "gate_rpy", "obstacle_pos"]),
+                    st.dictionaries(
+                        st.sampled_from(["fn", "kwargs", "scale", "offset"]), _value | st.just("uniform"), max_size=4
+                    ),
+                    max_size=3,
+                )
+            },
+        )
+    }
+)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.one_of(_sbc, _lsy))
+def test_any_structure_reads_or_is_a_one_line_input_error(tmp_path_factory, data):
+    import yaml
+
+    path = tmp_path_factory.mktemp("fuzz") / "t.yaml"
+    path.write_text(yaml.safe_dump(data))
+    try:
+        track = read_track(path)
+    except InputError as e:
+        assert "\n" not in str(e)
+        return
+    for o in track.objects:
+        assert np.isfinite(o.position_m).all() and abs(np.linalg.norm(o.quat_xyzw) - 1) < 1e-9

@@ -130,6 +130,8 @@ def read_track(path) -> Track:
             data = tomllib.loads(raw.decode("utf-8"))
         except (UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
             raise InputError(f"not valid TOML: {e}", path) from None
+        except RecursionError:  # the parser recurses per nesting level
+            raise InputError("nested too deeply to be a track file", path) from None
     elif suffix in (".yaml", ".yml"):
         import yaml
 
@@ -137,6 +139,8 @@ def read_track(path) -> Track:
             data = yaml.safe_load(raw.decode("utf-8"))
         except (UnicodeDecodeError, yaml.YAMLError) as e:
             raise InputError(f"not valid YAML: {' '.join(str(e).split())}", path) from None
+        except RecursionError:
+            raise InputError("nested too deeply to be a track file", path) from None
     else:
         raise InputError(f"unknown file type {suffix!r}: a track file is .toml, .yaml or .yml", path)
     if not isinstance(data, dict):
