@@ -194,3 +194,16 @@ def test_map_choice_errors():
         SafetyFilter({"gate": object()})
     assert SafetyFilter(ANALYTIC).map_names == ("ball", "slab")
     assert SafetyFilter(SphereMap()).map_names == ("",)
+
+
+def test_step_follows_a_change_of_maps_between_calls(real_maps):
+    """step keeps the last maps argument's indices: another argument (or another default) is seen."""
+    gate, pole = real_maps
+    filt = SafetyFilter({"": gate, "pole": pole}, CFG)
+    x, u0, poses = states(4, 3, 2)
+    for names in (["", "pole"], ["pole", ""], ["pole", "pole"], None, ["", "pole"]):
+        one = filt.filter(x[:1], u0[:1], poses, maps=names)
+        assert same(filt.step(x[0], u0[0], poses, maps=names), tuple(f[0] for f in one))
+    filt.dmap = pole  # the default map replaced: poses without maps follow it
+    assert same(filt.step(x[0], u0[0], poses), tuple(f[0] for f in filt.filter(x[:1], u0[:1], poses)))
+    np.testing.assert_array_equal(filt.step(x[0], u0[0], poses).d, filt.step(x[0], u0[0], poses, maps=[1, 1]).d)

@@ -291,6 +291,7 @@ class SafetyFilter:
             self.dmap = dmap
         self.config = FilterConfig() if config is None else config
         self._step_prep = None  # step's kernel arguments, made on its first call
+        self._which = None  # step with several maps: the last maps argument and its map indices
 
     @property
     def map_names(self) -> tuple[str, ...]:
@@ -602,10 +603,16 @@ class SafetyFilter:
 
     def _step_maps(self, prep, x, u0, position_world, u_nominal_world, gate_poses, maps) -> FilterResult:
         """:meth:`step` with a map per pose: one compiled call when every map is a plain ``DistanceMap``."""
-        which = self._map_index(maps, len(gate_poses))
-        if which is None:  # every pose on the default map
-            default = next(i for i, m in enumerate(self._map_objects()) if m is self.dmap)
-            which = np.full(len(gate_poses), default, np.int64)
+        key = (len(gate_poses), None if maps is None else tuple(maps), self.dmap)
+        cached = self._which
+        if cached is not None and cached[0] == key and cached[1] is prep:  # a control loop: the same maps each step
+            which = cached[2]
+        else:
+            which = self._map_index(maps, len(gate_poses))
+            if which is None:  # every pose on the default map
+                default = next(i for i, m in enumerate(self._map_objects()) if m is self.dmap)
+                which = np.full(len(gate_poses), default, np.int64)
+            self._which = (key, prep, which)
         if prep.on_maps is not None and x.shape == (3,) and u0.shape == (3,):
             parts = [x, u0]
             for p in gate_poses:
@@ -688,6 +695,7 @@ class SafetyFilter:
     def __getstate__(self):
         state = self.__dict__.copy()
         state["_step_prep"] = None  # kernels and views: made again where it is unpickled
+        state["_which"] = None
         return state
 
     def _rejected(self, position_world, u_nominal_world, gate_poses, maps=None) -> FilterResult:
