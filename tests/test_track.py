@@ -461,7 +461,7 @@ def test_replay_with_lsy_track_and_two_maps_gives_closed_form_distances(tmp_path
     # the replay command reports the same: per object the smallest distance in view
     report = tmp_path / "report.json"
     with pytest.warns(LogWarning, match="level2.toml: gate roll/pitch bounds"):
-        rep = replay_log(log, {"": gate_path, "pole": pole_path}, report_path=report, track=level)
+        rep = replay_log(log, {"": gate_path, "pole": pole_path}, report_path=report, track=level, closed_loop=True)
     per = json.loads(report.read_text())["per_gate"]
     assert set(per) == {str(i) for i in [0, 1, 2, 3, 100, 101, 102, 103]}
     for gid, closed, res in [("0", d_gate, 0.1), ("100", d_pole, 0.04)]:
@@ -469,6 +469,7 @@ def test_replay_with_lsy_track_and_two_maps_gives_closed_form_distances(tmp_path
         assert closed.min() - math.sqrt(3) * res - 1e-5 <= got <= closed.min() + 1e-6
         assert per[gid]["steps_in_view"] == len(positions)
     assert rep.map == f"{gate_path}, pole={pole_path}"
+    assert np.isfinite(rep.closed_loop["final_position_m"]).all()  # the closed loop filters with both maps too
 
 
 def test_replay_refuses_a_map_the_track_names_but_is_not_given(tmp_path, two_maps):
