@@ -35,6 +35,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..errors import LogError
+from .bag import LogSource, resolve_log, scans
 from .columns import cdr_rows, cdr_standard, json_fields, json_rows
 from .rows import ROW_WIDTH, command_row, gate_row, pose_row, truth_rows
 from .scan import MessageBatch, Scan, first_seen, report_problems, summary_message_counts
@@ -127,6 +128,9 @@ def iter_log_messages(
     Parameters
     ----------
     path : str or Path
+        A .mcap, a .db3, a rosbag2 folder or its metadata.yaml (see :func:`.bag.resolve_log`):
+        the files of a bag are read in order, as one log; each message's ``channel`` is its
+        file's channel (ids are per file).
     topics : iterable of str, optional
         Only these topics (default: all).
     decode : bool
@@ -145,9 +149,13 @@ def iter_log_messages(
     ------
     LogMessage
     """
-    path = Path(path)
     wanted = None if topics is None else set(topics)
-    scan = Scan(path, fast=fast)
+    for file, scan in scans(resolve_log(path), fast=fast):
+        yield from _file_messages(file, scan, wanted, decode, strict, report)
+
+
+def _file_messages(path: Path, scan, wanted, decode: bool, strict: bool, report) -> Iterator[LogMessage]:
+    """The messages of one storage file (see :func:`iter_log_messages`)."""
     decoders = _Decoders(scan)
     infos: dict[int, ChannelInfo] = {}
     undecodable = 0
@@ -263,18 +271,38 @@ def _fmt_ns(ns: int) -> str:
     return f"{ns / _NS:.9f} s"
 
 
+def _summary_counts(source: LogSource) -> dict[str, int]:
+    """Messages per topic as the files' summaries state them, summed over the files ({}: unknown): a hint."""
+    if source.storage != "mcap":
+        return {}
+    if len(source.files) == 1:
+        return summary_message_counts(source.files[0])
+    total: dict[str, int] = {}
+    for file in source.files:
+        for topic, n in summary_message_counts(file).items():
+            total[topic] = total.get(topic, 0) + n
+    return total
+
+
 class _LogReader:
     """One :func:`read_log`: a :class:`Scan` of the file, routed topic by topic."""
 
     def __init__(self, path: Path, topics: LogTopics, strict: bool, fast: bool):
-        self.path, self.topics, self.strict = path, topics, strict
-        self.scan = Scan(path, fast=fast)
-        self.decoders = _Decoders(self.scan)
-        self.hints = summary_message_counts(path)
-        try:
-            self.file_size = path.stat().st_size
-        except OSError:
-            self.file_size = 0
+        self.path, self.topics, self.strict, self.fast = path, topics, strict, fast
+        self.source = resolve_log(path)
+        self.hints = _summary_counts(self.source)
+        self.file_size = 0
+        for file in self.source.files:
+            try:
+                self.file_size += file.stat().st_size
+            except OSError:
+                pass
+        self.file = self.source.files[0]  # the file being read (errors name it)
+        self.scan: Scan | None = None
+        self.decoders: _Decoders | None = None
+        self.file_warnings: list[str] = []  # of the files read, each named when there are several
+        self.channels: dict[tuple, ChannelInfo] = {}  # of every file, one per topic/schema/encoding/metadata
+        self.metadata: dict[str, dict[str, str]] = {}
         self.roles = {"pose": topics.pose, "command": topics.command}
         if topics.gate:
             self.roles["gate"] = topics.gate
@@ -291,21 +319,45 @@ class _LogReader:
         self.routes: dict[int, _Route] = {}
         self.checked: dict[int, str] = {}  # channel id -> canonical type, once validated
         self.cdr_ok: dict[int, bool] = {}  # channel id -> its ROS 2 schema has the standard layout
-        self.generation = self.scan.generation
+        self.generation = 0
 
     def read(self) -> FlightLog:
-        for batch in self.scan.batches():
-            if self.scan.generation != self.generation:
+        # the files of a bag are one log: the topics (counts, last times, rows) go on from file
+        # to file, the per-channel caches start again with each file's channel ids
+        for file, scan in scans(self.source, fast=self.fast):
+            self.file, self.scan, self.decoders = file, scan, _Decoders(scan)
+            self.routes.clear()
+            self.checked.clear()
+            self.cdr_ok.clear()
+            self.generation = scan.generation
+            self._read_file(scan)
+            self._file_done(file, scan)
+        return self._flight_log()
+
+    def _read_file(self, scan) -> None:
+        for batch in scan.batches():
+            if scan.generation != self.generation:
                 self.routes.clear()
                 self.checked.clear()
                 self.cdr_ok.clear()
-                self.generation = self.scan.generation
+                self.generation = scan.generation
             if type(batch) is MessageBatch:
                 if self._read_columns(batch):
                     continue
                 batch = batch.tuples()
             self._read_messages(batch)
-        return self._flight_log()
+
+    def _file_done(self, file: Path, scan) -> None:
+        """Keep what the log needs of a file read: its warnings, channels and metadata records."""
+        label = self.source.label(file)
+        self.file_warnings.extend(f"{label}: {w}" if label else w for w in scan.warnings())
+        for cid in sorted(scan.channels):
+            info = scan.channel_info(cid)
+            # the same channel in several files is one channel of the log
+            key = (*info[1:6], tuple(sorted(info.metadata.items()))) if label else (cid,)
+            self.channels.setdefault(key, info)
+        for name, data in scan.metadata.items():
+            self.metadata.setdefault(name, data)
 
     # -- per channel
     def _route(self, channel_id: int) -> _Route:
@@ -343,10 +395,10 @@ class _LogReader:
             raise LogError(
                 f"topic {topic} has unknown schema {info.schema_name!r} (schema encoding {info.schema_encoding!r}, "
                 f"message encoding {info.message_encoding!r}); expected one of: {expected}",
-                self.path,
+                self.file,
             )
         if self.schema_of.setdefault(role, kind) != kind:
-            raise LogError(f"topic {topic} mixes schemas {self.schema_of[role]!r} and {kind!r}", self.path)
+            raise LogError(f"topic {topic} mixes schemas {self.schema_of[role]!r} and {kind!r}", self.file)
         if role == "command":
             self.command_info = info
         self.checked[channel_id] = kind
@@ -516,7 +568,7 @@ class _LogReader:
         return LogError(
             f"time does not increase on {acc.topic}: message {index} at "
             f"{_fmt_ns(time_ns)} follows message {index - 1} at {_fmt_ns(previous)}",
-            self.path,
+            self.file,
         )
 
     # -- the result
@@ -532,7 +584,7 @@ class _LogReader:
                 frames[acc.role] = acc.frames
 
         # a missing topic in a damaged file is most likely the damage: say so
-        damage = "; ".join(self.scan.warnings())
+        damage = "; ".join(self.file_warnings)
         damage = f"; the file is damaged: {damage}" if damage else ""
         for role in ("pose", "command", "gate"):
             if role in roles and roles[role] not in counts:
@@ -552,14 +604,14 @@ class _LogReader:
         problems = [
             f"skipped {n} messages on {topic}: {self.reasons[topic]}" for topic, n in sorted(self.skipped.items())
         ]
-        problems += self.scan.warnings()
+        problems += self.file_warnings
         if self.strict and problems:
             raise LogError("; ".join(problems), path)
 
         pose, cmd = rows["pose"], rows["command"]
         gate = rows.get("gate", np.empty((0, 12)))
         truth = rows.get("truth", np.empty((0, 8)))
-        metadata = self.scan.metadata
+        metadata = self.metadata
         bounds = metadata.get(BOUNDS_METADATA)
         if bounds and len(gate) and np.isnan(gate[:, 8:]).all():
             # ROS 2 logs keep the error bounds in one metadata record
@@ -592,7 +644,7 @@ class _LogReader:
             truth_position_m=truth[:, 1:4],
             truth_quat_xyzw=truth[:, 4:8],
             encoding="ros2" if command_info.message_encoding == "cdr" else "json",
-            channels=tuple(self.scan.channel_info(cid) for cid in sorted(self.scan.channels)),
+            channels=tuple(self.channels.values()),
             command_channel=command_info,
             message_counts=counts,
             skipped=dict(sorted(self.skipped.items())),
@@ -609,7 +661,9 @@ def read_log(
     Parameters
     ----------
     path : str or Path
-        An MCAP file (JSON or ROS 2 encoding, see ``docs/log-format.md``).
+        An MCAP file (JSON or ROS 2 encoding, see ``docs/log-format.md``), a rosbag2 sqlite3
+        file (.db3), or a rosbag2 folder or its metadata.yaml, whose files are read in order
+        as one log (time order per topic holds across them: a split bag continues).
     topics : LogTopics
         Topic names; ``gate`` / ``truth`` None are not read. The truth topic is optional.
     strict : bool
@@ -626,7 +680,8 @@ def read_log(
     Raises
     ------
     LogError
-        Not an MCAP file; a needed topic is missing (the message lists the topics present);
+        Not an MCAP or rosbag2 file; a bag that cannot be read (see :func:`.bag.resolve_log`;
+        the message names the file); a needed topic is missing (the message lists the topics present);
         a topic has an unknown schema or encoding; the log has no commands; times go
         backwards on a topic; a chunk declares an absurd decompressed size.
     """

@@ -1,0 +1,396 @@
+"""What a user may give as a log: a rosbag2 folder, its ``metadata.yaml``, one ``.mcap`` or one ``.db3``.
+
+:func:`resolve_log` turns the path into a :class:`LogSource`: the storage files to read, in
+order, as ONE log (a split bag ``x_0.mcap``, ``x_1.mcap``, ... continues from file to file).
+:func:`open_scan` opens one of them with the scan API of :mod:`.scan`: an MCAP file as a
+:class:`.scan.Scan`, a sqlite3 file (the ROS 2 default storage before Iron) as a
+:class:`Sqlite3Scan`, which reads it with ``rosbags`` and yields the same message tuples, with
+MCAP-like schema and channel records (the CDR payloads and the ros2msg definition of each type),
+so that the reader, the copier and ``inspect_log`` read both storages the same way.
+
+A folder without ``metadata.yaml`` is read when its files are one log without it: a single
+``.mcap`` / ``.db3``, or the files of one split bag (``<name>_<n>.<ext>``, all with one name),
+in the order of ``n``; anything else is refused (``ros2 bag reindex`` writes a metadata.yaml).
+
+Everything here is untrusted: ``metadata.yaml`` is size-limited and parsed with
+``yaml.safe_load``; the files it lists must be inside the folder (no ``..``, no absolute path)
+and exist; a file that cannot be read is a one-line :class:`LogError` naming it.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator
+from pathlib import Path, PurePosixPath
+from typing import Any, NamedTuple
+
+from ..errors import LogError
+from .types import ChannelInfo
+
+__all__ = [
+    "MAX_BAG_FILES",
+    "MAX_METADATA_BYTES",
+    "LogSource",
+    "Sqlite3Scan",
+    "open_scan",
+    "resolve_log",
+]
+
+#: A metadata.yaml larger than this is not a rosbag2 metadata file (a real one is a few kB per topic).
+MAX_METADATA_BYTES = 8 << 20
+#: Storage files of one bag (rosbag2 splits at a size or a duration: thousands is already absurd).
+MAX_BAG_FILES = 10_000
+_SQLITE_MAGIC = b"SQLite format 3\x00"
+_SUFFIX = {"mcap": ".mcap", "sqlite3": ".db3"}
+_SPLIT_NAME = re.compile(r"^(?P<stem>.*)_(?P<index>[0-9]{1,9})$")
+# messages per batch of a sqlite3 file (list batches cost Python per message anyway)
+_SQLITE_BATCH = 4096
+# typestores of the distributions a rosbag2 metadata.yaml names (``ros_distro``, Iron and later)
+_DISTROS = ("foxy", "galactic", "humble", "iron", "jazzy", "kilted")
+
+
+class LogSource(NamedTuple):
+    """The storage files of one log, in reading order.
+
+    Attributes
+    ----------
+    path : Path
+        What was given (a folder, a metadata.yaml or a file).
+    files : tuple of Path
+        The storage files, read in this order as one log.
+    storage : str
+        ``"mcap"`` or ``"sqlite3"``.
+    bag : dict or None
+        ``rosbag2_bagfile_information`` of the metadata.yaml (None: none was read).
+    """
+
+    path: Path
+    files: tuple[Path, ...]
+    storage: str
+    bag: dict | None = None
+
+    def label(self, file: Path) -> str:
+        """How a message names ``file`` of this log: its name when the log has several files, else ''."""
+        return file.name if len(self.files) > 1 else ""
+
+
+def _storage_of_file(path: Path) -> str:
+    """``"sqlite3"`` for a SQLite file (.db3, or its magic bytes), else ``"mcap"`` (the scan checks the magic)."""
+    name = path.name.lower()
+    if name.endswith((".mcap.zstd", ".db3.zstd", ".mcap.lz4", ".db3.lz4")):
+        raise LogError("a file-compressed rosbag2 file is not read: decompress it first (zstd -d FILE)", path)
+    if name.endswith(".db3"):
+        return "sqlite3"
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(_SQLITE_MAGIC))
+    except OSError as exc:
+        raise LogError(f"cannot open: {exc.strerror or exc}", path) from exc
+    return "sqlite3" if head == _SQLITE_MAGIC else "mcap"
+
+
+def resolve_log(path: str | Path) -> LogSource:
+    """The storage files of the log at ``path`` (a rosbag2 folder, a metadata.yaml, a .mcap or a .db3).
+
+    Raises
+    ------
+    LogError
+        The path does not exist; a metadata.yaml that is too large, not YAML, not rosbag2's,
+        of another storage or compressed, or that lists a file outside the folder, twice, or
+        missing; a folder with neither metadata.yaml nor one log's files.
+    """
+    path = Path(path)
+    if path.is_dir():
+        meta = path / "metadata.yaml"
+        if meta.is_file():
+            return _from_metadata(path, meta)
+        return _from_folder(path)
+    name = path.name.lower()
+    if name.endswith((".yaml", ".yml")) and path.is_file():
+        return _from_metadata(path, path)
+    if not path.exists():
+        raise LogError("cannot open: No such file or directory", path)
+    return LogSource(path, (path,), _storage_of_file(path))
+
+
+def _from_folder(folder: Path) -> LogSource:
+    try:
+        entries = sorted(p for p in folder.iterdir() if p.is_file())
+    except OSError as exc:
+        raise LogError(f"cannot list the folder: {exc.strerror or exc}", folder) from exc
+    found = {s: [p for p in entries if p.suffix.lower() == suffix] for s, suffix in _SUFFIX.items()}
+    kinds = [s for s, files in found.items() if files]
+    if not kinds:
+        raise LogError("not a rosbag2 folder: no metadata.yaml and no .mcap or .db3 file in it", folder)
+    if len(kinds) > 1:
+        raise LogError("no metadata.yaml, and both .mcap and .db3 files: give one file or a metadata.yaml", folder)
+    storage = kinds[0]
+    files = found[storage]
+    if len(files) == 1:
+        return LogSource(folder, (files[0],), storage)
+    # the files of one split bag: <stem>_<n>.<ext>, one stem, read in the order of n
+    matches = [_SPLIT_NAME.match(p.stem) for p in files]
+    stems = {m["stem"] for m in matches if m is not None}
+    indexes = [int(m["index"]) for m in matches if m is not None]
+    if None in matches or len(stems) != 1 or len(set(indexes)) != len(files):
+        names = ", ".join(p.name for p in files[:4]) + (", ..." if len(files) > 4 else "")
+        raise LogError(
+            f"no metadata.yaml, and {len(files)} {_SUFFIX[storage]} files ({names}) that are not the parts of one "
+            f"split bag (<name>_0{_SUFFIX[storage]}, <name>_1{_SUFFIX[storage]}, ...): give one file, or write a "
+            "metadata.yaml (ros2 bag reindex)",
+            folder,
+        )
+    if len(files) > MAX_BAG_FILES:
+        raise LogError(f"{len(files)} storage files (limit {MAX_BAG_FILES})", folder)
+    ordered = tuple(p for _, p in sorted(zip(indexes, files)))
+    return LogSource(folder, ordered, storage)
+
+
+def _load_metadata(meta: Path) -> dict:
+    import yaml
+
+    try:
+        with open(meta, "rb") as f:
+            raw = f.read(MAX_METADATA_BYTES + 1)
+    except OSError as exc:
+        raise LogError(f"cannot open: {exc.strerror or exc}", meta) from exc
+    if len(raw) > MAX_METADATA_BYTES:
+        raise LogError(f"larger than {MAX_METADATA_BYTES} bytes: not a rosbag2 metadata file", meta)
+    try:
+        doc = yaml.safe_load(raw)
+    except yaml.YAMLError as exc:
+        where = getattr(exc, "problem_mark", None)
+        at = f" at line {where.line + 1}" if where is not None else ""
+        problem = getattr(exc, "problem", None) or type(exc).__name__
+        raise LogError(f"not valid YAML{at}: {problem}", meta) from exc
+    except (ValueError, RecursionError) as exc:  # undecodable bytes, absurd nesting
+        raise LogError(f"not valid YAML: {type(exc).__name__}", meta) from exc
+    info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
+    if not isinstance(info, dict):
+        raise LogError("not a rosbag2 metadata file (no rosbag2_bagfile_information mapping)", meta)
+    return info
+
+
+def _from_metadata(given: Path, meta: Path) -> LogSource:
+    info = _load_metadata(meta)
+    folder = meta.parent
+    storage = info.get("storage_identifier")
+    if storage not in _SUFFIX:
+        raise LogError(
+            f"storage_identifier {storage!r} is not read (expected 'mcap' or 'sqlite3'; ros2 bag convert changes it)",
+            meta,
+        )
+    fmt, mode = info.get("compression_format") or "", str(info.get("compression_mode") or "").upper()
+    if fmt and mode not in ("", "NONE"):
+        raise LogError(
+            f"a compressed bag (compression_format {fmt!r}, compression_mode {mode!r}) is not read: "
+            "decompress it first (ros2 bag convert)",
+            meta,
+        )
+    rel = info.get("relative_file_paths")
+    if not isinstance(rel, list) or not rel or not all(isinstance(p, str) and p for p in rel):
+        raise LogError("relative_file_paths must be a non-empty list of file names", meta)
+    if len(rel) > MAX_BAG_FILES:
+        raise LogError(f"relative_file_paths lists {len(rel)} files (limit {MAX_BAG_FILES})", meta)
+    root = folder.resolve()
+    files: list[Path] = []
+    for name in rel:
+        files.append(_bag_file(root, folder, name, storage, meta))
+    if len(set(files)) != len(files):
+        raise LogError("relative_file_paths lists a file twice", meta)
+    return LogSource(given, tuple(files), storage, info)
+
+
+def _bag_file(root: Path, folder: Path, name: str, storage: str, meta: Path) -> Path:
+    """The file ``name`` of relative_file_paths, checked to be a file of the bag folder."""
+    pure = PurePosixPath(name.replace("\\", "/"))
+    if pure.is_absolute() or re.match(r"^[A-Za-z]:", name) or ".." in pure.parts or "\x00" in name:
+        raise LogError(f"relative_file_paths lists {name!r}, outside the bag folder: refused", meta)
+    candidates = [folder.joinpath(*pure.parts)]
+    if len(pure.parts) == 2 and pure.parts[0] == folder.name:
+        # older rosbag2 wrote the paths relative to the folder's parent (<bag>/<bag>_0.db3)
+        candidates.append(folder / pure.parts[1])
+    for path in candidates:
+        if path.is_file():
+            resolved = path.resolve()
+            if resolved != root and root not in resolved.parents:  # a link out of the folder
+                raise LogError(f"relative_file_paths lists {name!r}, which leads outside the bag folder: refused", meta)
+            if path.suffix.lower() != _SUFFIX[storage]:
+                raise LogError(f"relative_file_paths lists {name!r}, not a {_SUFFIX[storage]} file ({storage})", meta)
+            return path
+    raise LogError(f"relative_file_paths lists {name!r}, which is missing from the bag folder", meta)
+
+
+def open_scan(file: Path, storage: str, *, fast: bool = True, bag: dict | None = None):
+    """A scan of one storage file: :class:`.scan.Scan` (MCAP) or :class:`Sqlite3Scan`."""
+    if storage == "sqlite3":
+        return Sqlite3Scan(file, bag=bag)
+    from .scan import Scan
+
+    return Scan(file, fast=fast)
+
+
+def scans(source: LogSource, *, fast: bool = True) -> Iterator[tuple[Path, Any]]:
+    """(file, scan) of each storage file of ``source``, in order (each opened when reached)."""
+    for file in source.files:
+        yield file, open_scan(file, source.storage, fast=fast, bag=source.bag)
+
+
+class _Record(NamedTuple):
+    """The fields of ``mcap.records.Schema`` / ``Channel`` the scan users read."""
+
+    id: int
+    name: str = ""
+    encoding: str = ""
+    data: bytes = b""
+    topic: str = ""
+    message_encoding: str = ""
+    schema_id: int = 0
+    metadata: dict = {}
+
+
+class Sqlite3Scan:
+    """One pass over a rosbag2 sqlite3 file (read with ``rosbags``), with the interface of :class:`.scan.Scan`.
+
+    Each topic of the file is a channel (its id the topic's row id) whose schema is the
+    topic's type with its ros2msg definition: from the file (its ``message_definitions``
+    table, Iron and later), else from ``rosbags``' type store of the distribution (Humble for
+    older files). Messages come in ``timestamp`` order (what ``ros2 bag play`` plays), as
+    list batches of ``(channel_id, log_time, data, publish_time, sequence)``; the publish
+    time is the log time (the file keeps one time) and the sequence counts per channel.
+    """
+
+    def __init__(self, path: Path, *, bag: dict | None = None):
+        self.path = Path(path)
+        self.size = 0
+        self.profile = "ros2"
+        self.library = "rosbag2 sqlite3"
+        self.schemas: dict[int, Any] = {}
+        self.channels: dict[int, Any] = {}
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.messages = 0
+        self.complete = False
+        self.generation = 0
+        self._bag = bag
+        self._problems: list[str] = []
+        self._stopped: str | None = None
+
+    def warnings(self) -> list[str]:
+        """What was not read and why."""
+        return [*self._problems, *([self._stopped] if self._stopped else [])]
+
+    def channel_info(self, channel_id: int) -> ChannelInfo:
+        ch = self.channels[channel_id]
+        schema = self.schemas.get(ch.schema_id)
+        return ChannelInfo(
+            channel_id=ch.id,
+            topic=ch.topic,
+            message_encoding=ch.message_encoding,
+            schema_name=schema.name if schema else "",
+            schema_encoding=schema.encoding if schema else "",
+            schema_data=bytes(schema.data) if schema else b"",
+            metadata=dict(ch.metadata),
+        )
+
+    def _open(self):
+        from rosbags.rosbag2 import ReaderError
+        from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
+
+        try:
+            self.size = self.path.stat().st_size
+        except OSError as exc:
+            raise LogError(f"cannot open: {exc.strerror or exc}", self.path) from exc
+        reader = Sqlite3Reader(self.path)
+        try:
+            reader.open()
+        except ReaderError as exc:
+            why = str(exc).replace(str(self.path), "").replace("  ", " ").strip(" :")
+            raise LogError(f"not a readable rosbag2 sqlite3 file ({why})", self.path) from exc
+        except Exception as exc:  # noqa: BLE001 - a damaged file, whatever the driver raises
+            raise LogError(f"not a readable rosbag2 sqlite3 file ({type(exc).__name__}: {exc})", self.path) from exc
+        self.library = f"rosbag2 sqlite3 (schema {reader.schema})"
+        qos = self._qos_of_topics()
+        store = None
+        schema_ids: dict[tuple, int] = {}
+        for conn in reader.connections:
+            msgdef, encoding = conn.msgdef.data or "", ""
+            if msgdef:
+                encoding = "ros2idl" if conn.msgdef.format.name == "IDL" else "ros2msg"
+            else:  # files before Iron keep no definitions: the type store's, if it knows the type
+                store = store or _typestore(self._bag)
+                try:
+                    msgdef, _ = store.generate_msgdef(conn.msgtype, ros_version=2)
+                    encoding = "ros2msg"
+                except Exception:  # noqa: BLE001 - an unknown (custom) type
+                    self._problems.append(
+                        f"topic {conn.topic}: type {conn.msgtype} has no definition in the file and rosbags does not "
+                        "know it: its messages are copied, not decoded"
+                    )
+            key = (conn.msgtype, encoding, msgdef)
+            sid = schema_ids.get(key)
+            if sid is None:
+                sid = schema_ids[key] = len(schema_ids) + 1
+                self.schemas[sid] = _Record(sid, conn.msgtype, encoding, msgdef.encode())
+            meta = {"offered_qos_profiles": qos[conn.topic]} if conn.topic in qos else {}
+            fmt = conn.ext.serialization_format if hasattr(conn.ext, "serialization_format") else "cdr"
+            self.channels[conn.id] = _Record(conn.id, topic=conn.topic, message_encoding=fmt, schema_id=sid, metadata=meta)
+        self.generation += 1
+        return reader
+
+    def _qos_of_topics(self) -> dict[str, str]:
+        """topic -> offered_qos_profiles (YAML text) from the metadata.yaml, where it gives them."""
+        out: dict[str, str] = {}
+        for entry in (self._bag or {}).get("topics_with_message_count") or ():
+            meta = entry.get("topic_metadata") if isinstance(entry, dict) else None
+            if isinstance(meta, dict) and isinstance(meta.get("name"), str):
+                qos = meta.get("offered_qos_profiles")
+                if isinstance(qos, str):
+                    out[meta["name"]] = qos
+        return out
+
+    def batches(self) -> Iterator[list[tuple]]:
+        """Yield the messages in timestamp order, in list batches (see :class:`.scan.Scan`)."""
+        reader = self._open()
+        sequence: dict[int, int] = {}
+        negative = 0
+        batch: list[tuple] = []
+        try:
+            rows = reader.messages(reader.connections)
+            while True:
+                try:
+                    conn, timestamp, data = next(rows)
+                except StopIteration:
+                    self.complete = True
+                    break
+                except Exception as exc:  # noqa: BLE001 - a damaged page: keep what was read
+                    self._stopped = f"read {self.messages + len(batch)} messages, stopped: {type(exc).__name__}: {exc}"
+                    break
+                if not 0 <= timestamp < 1 << 63:
+                    negative += 1
+                    continue
+                cid = conn.id
+                seq = sequence.get(cid, 0)
+                sequence[cid] = seq + 1
+                batch.append((cid, timestamp, bytes(data), timestamp, seq))
+                if len(batch) == _SQLITE_BATCH:
+                    self.messages += len(batch)
+                    yield batch
+                    batch = []
+        finally:
+            try:
+                reader.close()
+            except Exception:  # noqa: BLE001 - closing a damaged file
+                pass
+        if negative:
+            self._problems.append(f"skipped {negative} messages with timestamps outside 0 .. 2^63 ns")
+        if batch:
+            self.messages += len(batch)
+            yield batch
+
+
+def _typestore(bag: dict | None):
+    from rosbags.typesys import Stores, get_typestore
+
+    distro = str((bag or {}).get("ros_distro") or "").lower()
+    name = f"ROS2_{distro.upper()}" if distro in _DISTROS else "ROS2_HUMBLE"
+    return get_typestore(getattr(Stores, name, Stores.ROS2_HUMBLE))
