@@ -684,13 +684,17 @@ def experiment_cmd(
 
 @command("inspect")
 def inspect_cmd(
-    path: Annotated[Path, typer.Argument(help="A map (.h5) or a flight log (.mcap).")],
+    path: Annotated[
+        Path, typer.Argument(help="A map (.h5), or a flight log: .mcap, .db3, a rosbag2 folder or its metadata.yaml.")
+    ],
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
+    verbose: Annotated[bool, typer.Option("--verbose", help="Also the full rosbag2 metadata of a bag.")] = False,
 ):
-    """Print a map's metadata, grid, distance range and provenance (or a log's topics)."""
+    """Print a map's metadata, grid, distance range and provenance, or a log's channels, TF frames and the
+    suggested `sbc replay` command."""
     from .inspect import inspect_path
 
-    render.show_inspection(inspect_path(path), console, as_json)
+    render.show_inspection(inspect_path(path, verbose=verbose), console, as_json)
 
 
 def _redeliver_dropped_interrupts(unraisable) -> None:

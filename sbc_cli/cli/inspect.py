@@ -8,7 +8,7 @@ import numpy as np
 
 from ..errors import SbcError
 
-__all__ = ["inspect_map", "inspect_path"]
+__all__ = ["inspect_map", "inspect_path", "replay_command"]
 
 
 def inspect_map(path: str | Path) -> dict:
@@ -49,19 +49,67 @@ def inspect_map(path: str | Path) -> dict:
     }
 
 
-def inspect_path(path: str | Path) -> dict:
-    """Inspect a map (.h5) or a flight log (.mcap) by its suffix."""
+def inspect_path(path: str | Path, *, verbose: bool = False) -> dict:
+    """Inspect a map (.h5) or a flight log (.mcap, .db3, a rosbag2 folder or its metadata.yaml).
+
+    A log's dict gets ``suggested_command`` (the ``sbc replay`` command line for the topics and
+    frames recognised) and ``missing`` (what it lacks, with the flag that gives it). Without
+    ``verbose`` the rosbag2 metadata (``bag``, and the ``rosbag2`` MCAP metadata records of a
+    bag's files) is left out.
+    """
     path = Path(path)
     suffix = path.suffix.lower()
-    if suffix == ".mcap":
-        from ..logs import inspect_log
-
-        info = dict(inspect_log(path))
-        info.setdefault("kind", "log")
-        info.setdefault("path", str(path))
-        return info
     if suffix in (".h5", ".hdf5"):
         return inspect_map(path)
+    if path.is_dir() or suffix in (".mcap", ".db3", ".yaml", ".yml"):
+        from ..logs import inspect_log
+
+        info = {"kind": "log", **inspect_log(path)}
+        if not verbose:
+            info.pop("bag", None)
+            info["metadata"] = {k: v for k, v in info.get("metadata", {}).items() if k != "rosbag2"}
+        replay = info.pop("replay", None)
+        if replay is not None:
+            info["suggested_command"] = replay_command(path, replay)
+            info["missing"] = [_MISSING[role] for role in replay["missing"]]
+        return info
     raise SbcError(
-        f"cannot inspect {path.suffix or 'files without a suffix'!r}: expected a .h5 map or a .mcap log", path
+        f"cannot inspect {path.suffix or 'files without a suffix'!r}: expected a .h5 map, or a .mcap or .db3 log "
+        "or a rosbag2 folder",
+        path,
     )
+
+
+# the replay's parameters (suggest_replay's keys) -> their flags in the plan of issue 13; flags.py wins
+_REPLAY_FLAGS = {
+    "pose_topic": "--pose-topic",
+    "pose_frame": "--pose-frame",
+    "cmd_topic": "--cmd-topic",
+    "gate_topic": "--gate-topic",
+    "gate_frames": "--gate-frames",
+    "world_frame": "--world-frame",
+}
+_MISSING = {
+    "pose": "no drone pose: give --pose-topic TOPIC or --pose-frame FRAME",
+    "command": "no velocity command: give --cmd-topic TOPIC (with --cmd-field PATH for another message type)",
+    "gate": "no gate poses: give --track FILE",
+}
+
+
+def replay_command(path: Path, replay: dict) -> str:
+    """The ``sbc replay`` command line for :func:`~sbc_cli.logs.inspect.suggest_replay`'s mapping."""
+    import shlex
+
+    from .flags import flag_for
+
+    words = ["sbc", "replay", str(path)]
+    for key, default in _REPLAY_FLAGS.items():
+        value = replay.get(key)
+        if value is None:
+            continue
+        flag = flag_for("replay", key) or default
+        for v in value if isinstance(value, list) else [value]:
+            words += [flag, v]
+    name = (path.parent.name if path.name.lower() in ("metadata.yaml", "metadata.yml") else path.stem) or "log"
+    words += ["-o", f"{name}-safe.mcap"]
+    return shlex.join(words)

@@ -254,7 +254,8 @@ def show_inspection(info: dict, console, as_json: bool) -> None:
 
 
 def render_inspection(info: dict, console) -> None:
-    """An inspection dict as rich tables: one key/value table (nested keys dotted), a log's channels below."""
+    """An inspection dict as rich tables: one key/value table (nested keys dotted), then a table per list of
+    dicts (a log's channels, its TF frames), then a log's suggested replay command and what it lacks."""
     from rich.table import Table
 
     table = Table(title=f"{info.get('kind', '')} {info.get('path', '')}", show_header=False, title_justify="left")
@@ -268,19 +269,28 @@ def render_inspection(info: dict, console) -> None:
         else:
             table.add_row(escape(prefix), escape(_fmt(value)))
 
-    rows = info.get("channels")
+    def rows_of(value) -> bool:
+        return isinstance(value, list) and bool(value) and all(isinstance(r, dict) for r in value)
+
+    tables = {key: value for key, value in info.items() if rows_of(value)}
+    after = ("suggested_command", "missing")
     for key, value in info.items():
-        if key in ("kind", "path") or (key == "channels" and rows):
+        if key in ("kind", "path") or key in tables or key in after:
             continue
         add(key, value)
     console.print(table)
-    if rows and isinstance(rows, list) and isinstance(rows[0], dict):
-        channels = Table(title="channels", title_justify="left")
+    for key, rows in tables.items():
+        sub = Table(title=key.replace("_", " "), title_justify="left")
         for col in rows[0]:
-            channels.add_column(escape(str(col)))
+            sub.add_column(escape(str(col)))
         for row in rows:
-            channels.add_row(*(escape(_fmt(row.get(col))) for col in rows[0]))
-        console.print(channels)
+            sub.add_row(*(escape(_fmt(row.get(col))) for col in rows[0]))
+        console.print(sub)
+    if info.get("suggested_command"):
+        console.print("suggested replay:", style="bold")
+        console.print(f"  {escape(info['suggested_command'])}", highlight=False, soft_wrap=True)
+    for line in info.get("missing") or ():
+        console.print(f"  {escape(line)}", highlight=False)
 
 
 def _fmt(value) -> str:

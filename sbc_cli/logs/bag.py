@@ -333,7 +333,9 @@ class Sqlite3Scan:
                 self.schemas[sid] = _Record(sid, conn.msgtype, encoding, msgdef.encode())
             meta = {"offered_qos_profiles": qos[conn.topic]} if conn.topic in qos else {}
             fmt = conn.ext.serialization_format if hasattr(conn.ext, "serialization_format") else "cdr"
-            self.channels[conn.id] = _Record(conn.id, topic=conn.topic, message_encoding=fmt, schema_id=sid, metadata=meta)
+            self.channels[conn.id] = _Record(
+                conn.id, topic=conn.topic, message_encoding=fmt, schema_id=sid, metadata=meta
+            )
         self.generation += 1
         return reader
 

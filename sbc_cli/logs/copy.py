@@ -2,8 +2,12 @@
 
 Copies keep each message's topic, schema, encoding, bytes, times and sequence number; only
 the channel ids may differ (the output's own). ``copy_log`` reads its input with the
-public scan API (:class:`.scan.Scan`), so whole record runs are copied as bytes, and whole
-chunks, with ``keep_chunks``, without being compressed again.
+public scan API (:class:`.scan.Scan`, :class:`.bag.Sqlite3Scan`), so whole record runs are
+copied as bytes, and whole chunks, with ``keep_chunks``, without being compressed again.
+
+A bag (a rosbag2 folder or its metadata.yaml) is copied file after file into the one output:
+the writer gives one output channel to the same topic, encoding, schema and metadata, so the
+channels of a split bag's files become one channel each.
 """
 
 from __future__ import annotations
@@ -13,8 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .bag import resolve_log, scans
 from .mcap_writer import McapWriter
-from .scan import MessageBatch, Scan, first_seen, report_problems
+from .scan import MessageBatch, first_seen, report_problems
 from .types import ChannelInfo, LogMessage
 
 __all__ = ["LogCopier"]
@@ -80,9 +85,18 @@ class LogCopier:
         keep_chunks: bool = False,
         fast: bool = True,
     ) -> int:
-        """Copy the messages of the log ``path`` (see ``LogWriter.copy_log``); return how many."""
+        """Copy the messages of the log ``path`` (a file or a bag, see ``LogWriter.copy_log``); return how many."""
         wanted = None if topics is None else set(topics)
-        scan = Scan(path, fast=fast)
+        n = 0
+        for file, scan in scans(resolve_log(path), fast=fast):
+            if cancel is not None and cancel.is_set():
+                return n
+            n += self._copy_scan(file, scan, wanted, strict, report, cancel, keep_chunks)
+        return n
+
+    # -- internals
+    def _copy_scan(self, path: Path, scan, wanted, strict, report, cancel, keep_chunks: bool) -> int:
+        """Copy the messages of one storage file; return how many."""
         out_of: dict[int, int | None] = {}  # input channel id -> output one (None: not copied)
 
         def output_channel(cid: int) -> int | None:
@@ -114,7 +128,6 @@ class LogCopier:
         report_problems(scan.warnings(), strict, path, report)
         return n
 
-    # -- internals
     def _write(self, cids, times, pubs, seqs, data) -> int:
         if not cids:
             return 0
