@@ -497,7 +497,9 @@ def query_cmd(
 
 @command("replay")
 def replay_cmd(
-    logs: Annotated[list[Path], typer.Argument(help="Flight log(s) (.mcap).")],
+    logs: Annotated[
+        list[Path], typer.Argument(help="Flight log(s): .mcap, .db3, a rosbag2 folder or its metadata.yaml.")
+    ],
     map_path: Annotated[Path, typer.Option("--map", help="Map (.h5), usually the inflated one.")] = Path(
         "maps/gate-inflated.h5"
     ),
@@ -563,10 +565,13 @@ def replay_cmd(
 
 def _check_replay_outputs(logs, map_path, out, report, plot, out_dir, dask) -> None:
     """Refuse outputs that are inputs (logs, the map) or each other, explicit or named in ``--out-dir``."""
+    from ..logs.bag import log_files, log_name
+
     inputs = {"map_path": map_path}
     if len(logs) == 1 and out_dir is None and dask is None:
+        files = {f"log file {f.name}": f for f in log_files(logs[0])}  # the storage files of a bag
         guards.check_outputs(
-            "replay", {"out": out, "report_path": report, "plot_path": plot}, {"log": logs[0], **inputs}
+            "replay", {"out": out, "report_path": report, "plot_path": plot}, {"log": logs[0], **files, **inputs}
         )
         return
     guards.check_output_folder(out_dir)
@@ -574,7 +579,8 @@ def _check_replay_outputs(logs, map_path, out, report, plot, out_dir, dask) -> N
         return
     for i, log in enumerate(logs):
         inputs[f"log {i + 1}" if len(logs) > 1 else "log"] = log
-    derived = [out_dir / f"{Path(log).stem}-{kind}" for log in logs for kind in ("safe.mcap", "report.json")]
+        inputs.update({f"log file {f.name}": f for f in log_files(log)})
+    derived = [out_dir / f"{log_name(log)}-{kind}" for log in logs for kind in ("safe.mcap", "report.json")]
     for path in derived:
         guards.check_outputs("replay", {"out_dir": path}, inputs)
 

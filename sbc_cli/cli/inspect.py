@@ -110,6 +110,8 @@ def replay_command(path: Path, replay: dict) -> str:
         flag = flag_for("replay", key) or default
         for v in value if isinstance(value, list) else [value]:
             words += [flag, v]
-    name = (path.parent.name if path.name.lower() in ("metadata.yaml", "metadata.yml") else path.stem) or "log"
+    from ..logs.bag import log_name
+
+    name = log_name(path) or "log"
     words += ["-o", f"{name}-safe.mcap"]
     return shlex.join(words)

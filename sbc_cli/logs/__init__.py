@@ -6,6 +6,8 @@ The format is documented in ``docs/log-format.md``. Import from here; the module
 * :mod:`.schemas`: the JSON schemas, the ROS 2 definitions, the types each role reads;
 * :mod:`.scan`: one bounded pass over a file's records (:class:`.scan.Scan`), which the
   reader, :func:`inspect_log` and the copier share;
+* :mod:`.bag`: what a log may be (a .mcap, a .db3, a rosbag2 folder or its metadata.yaml):
+  :func:`resolve_log` gives the storage files, read in order as one log;
 * :mod:`.reader`: :func:`read_log` and :func:`iter_log_messages`; per message with
   :mod:`.rows` (the reference), per batch with :mod:`.columns` (compiled kernels);
 * :mod:`.inspect`: :func:`inspect_log`;
@@ -14,6 +16,7 @@ The format is documented in ``docs/log-format.md``. Import from here; the module
 * ``_*_kernels``: the numba kernels; ``_ros2compat``: mcap_ros2's private internals.
 """
 
+from .bag import LogSource, resolve_log
 from .inspect import inspect_log
 from .reader import iter_log_messages, read_log
 from .scan import MAX_CHUNK_BYTES, MAX_CHUNK_RATIO, summary_message_counts
@@ -43,6 +46,8 @@ __all__ = [
     "read_log",
     "iter_log_messages",
     "inspect_log",
+    "resolve_log",
+    "LogSource",
     "load_schema",
     "summary_message_counts",
     "MAX_CHUNK_BYTES",

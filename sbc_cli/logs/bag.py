@@ -31,6 +31,8 @@ __all__ = [
     "MAX_BAG_FILES",
     "MAX_METADATA_BYTES",
     "LogSource",
+    "log_files",
+    "log_name",
     "Sqlite3Scan",
     "open_scan",
     "resolve_log",
@@ -219,6 +221,29 @@ def _bag_file(root: Path, folder: Path, name: str, storage: str, meta: Path) -> 
                 raise LogError(f"relative_file_paths lists {name!r}, not a {_SUFFIX[storage]} file ({storage})", meta)
             return path
     raise LogError(f"relative_file_paths lists {name!r}, which is missing from the bag folder", meta)
+
+
+def log_files(path: str | Path) -> tuple[Path, ...]:
+    """The storage files of the log at ``path`` when it is a bag (a folder or a metadata.yaml), else ()
+    (for checks made before any work: an output must not be one of them); a bag that cannot be
+    resolved gives () here and its error when it is read."""
+    path = Path(path)
+    if not (path.is_dir() or path.name.lower().endswith((".yaml", ".yml"))):
+        return ()
+    try:
+        return resolve_log(path).files
+    except LogError:
+        return ()
+
+
+def log_name(path: str | Path) -> str:
+    """What outputs named after a log start with: a bag's folder name, else the file's stem."""
+    path = Path(path)
+    if path.is_dir():
+        return path.resolve().name
+    if path.name.lower() in ("metadata.yaml", "metadata.yml"):
+        return path.resolve().parent.name
+    return path.stem
 
 
 def open_scan(file: Path, storage: str, *, fast: bool = True, bag: dict | None = None):

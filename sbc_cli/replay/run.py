@@ -259,7 +259,9 @@ def replay_many(
             "with several logs (or on Dask) use out_dir instead of single output paths",
             parameter="out_dir",
         )
-    if len(set(p.stem for p in logs)) != len(logs):
+    from ..logs.bag import log_name  # a bag's outputs are named after its folder
+
+    if len(set(map(log_name, logs))) != len(logs):
         raise InputError("several logs share a file name; their outputs would collide")
     tasks = []
     for log in logs:
@@ -268,7 +270,8 @@ def replay_many(
             out_dir = Path(out_dir)
             if not out_dir.is_dir():
                 raise InputError("out_dir is not a folder", out_dir, parameter="out_dir")
-            kw.update(out=out_dir / f"{log.stem}-safe.mcap", report_path=out_dir / f"{log.stem}-report.json")
+            name = log_name(log)
+            kw.update(out=out_dir / f"{name}-safe.mcap", report_path=out_dir / f"{name}-report.json")
         tasks.append((log, kw))
     done = [0]
 
