@@ -24,11 +24,15 @@ from collections.abc import Iterator
 from pathlib import Path, PurePosixPath
 from typing import Any, NamedTuple
 
+import numpy as np
+
 from ..errors import LogError
+from .scan import MAX_CHUNK_BYTES, MERGE_BYTES, MESSAGE_HEADER_BYTES, OP_MESSAGE, MessageBatch
 from .types import ChannelInfo
 
 __all__ = [
     "MAX_BAG_FILES",
+    "MAX_MESSAGE_BYTES",
     "MAX_METADATA_BYTES",
     "LogSource",
     "log_files",
@@ -45,8 +49,21 @@ MAX_BAG_FILES = 10_000
 _SQLITE_MAGIC = b"SQLite format 3\x00"
 _SUFFIX = {"mcap": ".mcap", "sqlite3": ".db3"}
 _SPLIT_NAME = re.compile(r"^(?P<stem>.*)_(?P<index>[0-9]{1,9})$")
-# messages per batch of a sqlite3 file (list batches cost Python per message anyway)
-_SQLITE_BATCH = 4096
+# messages per batch of a sqlite3 file (and at most MERGE_BYTES of them, as a Scan's batches)
+_SQLITE_BATCH = 65536
+#: A message of a sqlite3 file larger than this is skipped (the bound of an MCAP chunk).
+MAX_MESSAGE_BYTES = MAX_CHUNK_BYTES
+# an MCAP message record's header (scan.MESSAGE_RECORD), packed
+_HEAD = np.dtype(
+    [
+        ("opcode", "u1"),
+        ("length", "<u8"),
+        ("channel", "<u2"),
+        ("sequence", "<u4"),
+        ("log_time", "<u8"),
+        ("publish_time", "<u8"),
+    ]
+)
 # typestores of the distributions a rosbag2 metadata.yaml names (``ros_distro``, Iron and later)
 _DISTROS = ("foxy", "galactic", "humble", "iron", "jazzy", "kilted")
 
@@ -280,9 +297,10 @@ class Sqlite3Scan:
     Each topic of the file is a channel (its id the topic's row id) whose schema is the
     topic's type with its ros2msg definition: from the file (its ``message_definitions``
     table, Iron and later), else from ``rosbags``' type store of the distribution (Humble for
-    older files). Messages come in ``timestamp`` order (what ``ros2 bag play`` plays), as
-    list batches of ``(channel_id, log_time, data, publish_time, sequence)``; the publish
-    time is the log time (the file keeps one time) and the sequence counts per channel.
+    older files); channel ids are 1, 2, ... in the order of the topics' rows. Messages come in
+    ``timestamp`` order (what ``ros2 bag play`` plays), as :class:`.scan.MessageBatch` runs of
+    MCAP message records; the publish time is the log time (the file keeps one time) and the
+    sequence counts per channel.
     """
 
     def __init__(self, path: Path, *, bag: dict | None = None):
@@ -337,7 +355,11 @@ class Sqlite3Scan:
         qos = self._qos_of_topics()
         store = None
         schema_ids: dict[tuple, int] = {}
+        if len(reader.connections) > 65535:
+            raise LogError(f"{len(reader.connections)} topics (MCAP channel ids are 16-bit)", self.path)
+        ids = {}  # the file's topic row id -> the channel id (1, 2, ... in row order: 16-bit, as MCAP's)
         for conn in reader.connections:
+            cid = ids[conn.id] = len(ids) + 1
             msgdef, encoding = conn.msgdef.data or "", ""
             if msgdef:
                 encoding = "ros2idl" if conn.msgdef.format.name == "IDL" else "ros2msg"
@@ -358,11 +380,9 @@ class Sqlite3Scan:
                 self.schemas[sid] = _Record(sid, conn.msgtype, encoding, msgdef.encode())
             meta = {"offered_qos_profiles": qos[conn.topic]} if conn.topic in qos else {}
             fmt = conn.ext.serialization_format if hasattr(conn.ext, "serialization_format") else "cdr"
-            self.channels[conn.id] = _Record(
-                conn.id, topic=conn.topic, message_encoding=fmt, schema_id=sid, metadata=meta
-            )
+            self.channels[cid] = _Record(cid, topic=conn.topic, message_encoding=fmt, schema_id=sid, metadata=meta)
         self.generation += 1
-        return reader
+        return reader, ids
 
     def _qos_of_topics(self) -> dict[str, str]:
         """topic -> offered_qos_profiles (YAML text) from the metadata.yaml, where it gives them."""
@@ -375,44 +395,102 @@ class Sqlite3Scan:
                     out[meta["name"]] = qos
         return out
 
-    def batches(self) -> Iterator[list[tuple]]:
-        """Yield the messages in timestamp order, in list batches (see :class:`.scan.Scan`)."""
-        reader = self._open()
-        sequence: dict[int, int] = {}
-        negative = 0
-        batch: list[tuple] = []
+    def batches(self) -> Iterator[MessageBatch]:
+        """Yield the messages in timestamp order, as :class:`.scan.MessageBatch` runs of MCAP message records
+        (built here from the rows, so that the column reader and the block copier read them as an MCAP
+        file's); see :class:`.scan.Scan`."""
+        reader, ids = self._open()
+        keys = np.array(sorted(ids), dtype=np.int64)
+        values = np.array([ids[k] for k in keys.tolist()], dtype=np.int64)
+        self._sequence = np.zeros(len(ids) + 1, np.int64)
+        self._skipped = 0
+        topic_ids: list[int] = []
+        times: list[int] = []
+        payloads: list[bytes] = []
+        size = 0
         try:
-            rows = reader.messages(reader.connections)
-            while True:
-                try:
-                    conn, timestamp, data = next(rows)
-                except StopIteration:
-                    self.complete = True
-                    break
-                except Exception as exc:  # noqa: BLE001 - a damaged page: keep what was read
-                    self._stopped = f"read {self.messages + len(batch)} messages, stopped: {type(exc).__name__}: {exc}"
-                    break
-                if not 0 <= timestamp < 1 << 63:
-                    negative += 1
-                    continue
-                cid = conn.id
-                seq = sequence.get(cid, 0)
-                sequence[cid] = seq + 1
-                batch.append((cid, timestamp, bytes(data), timestamp, seq))
-                if len(batch) == _SQLITE_BATCH:
-                    self.messages += len(batch)
-                    yield batch
-                    batch = []
+            try:
+                for conn, timestamp, data in reader.messages(reader.connections):
+                    topic_ids.append(conn.id)
+                    times.append(timestamp)
+                    payloads.append(data)
+                    size += len(data)
+                    if size >= MERGE_BYTES or len(times) >= _SQLITE_BATCH:
+                        batch = self._batch(keys, values, topic_ids, times, payloads)
+                        topic_ids, times, payloads, size = [], [], [], 0
+                        if batch is not None:
+                            yield batch
+                self.complete = True
+            except GeneratorExit:
+                raise
+            except Exception as exc:  # noqa: BLE001 - a damaged page: keep what was read
+                self._stopped = f"read {self.messages + len(times)} messages, stopped: {type(exc).__name__}: {exc}"
         finally:
             try:
                 reader.close()
             except Exception:  # noqa: BLE001 - closing a damaged file
                 pass
-        if negative:
-            self._problems.append(f"skipped {negative} messages with timestamps outside 0 .. 2^63 ns")
-        if batch:
-            self.messages += len(batch)
-            yield batch
+        if times:
+            batch = self._batch(keys, values, topic_ids, times, payloads)
+            if batch is not None:
+                yield batch
+        if self._skipped:
+            self._problems.append(
+                f"skipped {self._skipped} messages with a timestamp outside 0 .. 2^63 ns or over "
+                f"{MAX_MESSAGE_BYTES} bytes"
+            )
+
+    def _batch(self, keys, values, topic_ids: list, times: list, payloads: list) -> MessageBatch | None:
+        """Rows of the file as MCAP message records in one buffer (channel ids from the topic row ids)."""
+        n = len(times)
+        log_time = np.array(times, dtype=object if max(times) >= 1 << 63 or min(times) < 0 else np.int64)
+        lengths = np.fromiter(map(len, payloads), np.int64, n)
+        keep = (log_time >= 0) & (log_time < 1 << 63) & (lengths <= MAX_MESSAGE_BYTES)
+        keep = np.asarray(keep, dtype=bool)
+        if not keep.all():  # rare: drop the rows out of range
+            self._skipped += int(n - keep.sum())
+            idx = np.flatnonzero(keep).tolist()
+            topic_ids, payloads = [topic_ids[i] for i in idx], [payloads[i] for i in idx]
+            log_time, lengths, n = log_time[keep], lengths[keep], len(idx)
+            if not n:
+                return None
+        log_time = log_time.astype(np.int64)
+        channel = values[np.searchsorted(keys, np.array(topic_ids, dtype=np.int64))]
+        # sequence numbers: per channel, counting on from the previous batches
+        order = np.argsort(channel, kind="stable")
+        sorted_channel = channel[order]
+        first = np.flatnonzero(np.r_[True, sorted_channel[1:] != sorted_channel[:-1]])
+        rank = np.arange(n) - np.repeat(first, np.diff(np.r_[first, n]))
+        sequence = np.empty(n, np.int64)
+        sequence[order] = rank + self._sequence[sorted_channel]
+        np.add.at(self._sequence, channel, 1)
+        # the records: a 31-byte header (opcode, length, channel, sequence, log and publish time), the payload
+        rec_len = lengths + MESSAGE_HEADER_BYTES
+        rec_start = np.zeros(n, np.int64)
+        np.cumsum(rec_len[:-1], out=rec_start[1:])
+        head = np.zeros(n, _HEAD)
+        head["opcode"], head["length"], head["channel"] = OP_MESSAGE, rec_len - 9, channel
+        head["sequence"], head["log_time"], head["publish_time"] = sequence, log_time, log_time
+        heads = head.tobytes()
+        parts: list = [None] * (2 * n)
+        parts[0::2] = [
+            heads[i : i + MESSAGE_HEADER_BYTES] for i in range(0, n * MESSAGE_HEADER_BYTES, MESSAGE_HEADER_BYTES)
+        ]
+        parts[1::2] = payloads
+        data = b"".join(parts)
+        self.messages += n
+        return MessageBatch(
+            data,
+            np.frombuffer(data, dtype=np.uint8),
+            channel,
+            log_time,
+            log_time.copy(),
+            sequence,
+            rec_start + MESSAGE_HEADER_BYTES,
+            rec_start + rec_len,
+            rec_start,
+            rec_len,
+        )
 
 
 def _typestore(bag: dict | None):
