@@ -115,7 +115,10 @@ def test_db3_reads_as_the_mcap_bag(tmp_path, pre_iron):
     cmd = read_log(bag).command_channel
     assert cmd.schema_name == "geometry_msgs/msg/TwistStamped" and cmd.schema_encoding == "ros2msg"
     assert cmd.schema_data.decode() == msgdef("geometry_msgs/msg/TwistStamped")
+    same_arrays(read_log(bag, fast=False), mcap)  # the reference path (message tuples) reads the same
+    assert inspect_log(bag, fast=False)["channels"] == inspect_log(bag)["channels"]
     messages = list(iter_log_messages(bag))
+    assert [m[:4] + m[5:8] for m in iter_log_messages(bag, fast=False)] == [m[:4] + m[5:8] for m in messages]
     assert len(messages) == 1 + 4 * 12 and [m.log_time_ns for m in messages] == sorted(m.log_time_ns for m in messages)
     tf = [m for m in messages if m.topic == "/tf_static"][0].payload
     assert [(t.header.frame_id, t.child_frame_id) for t in tf.transforms] == [("world", "odom"), ("world", "gate_0")]

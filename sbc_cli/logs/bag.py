@@ -266,7 +266,7 @@ def log_name(path: str | Path) -> str:
 def open_scan(file: Path, storage: str, *, fast: bool = True, bag: dict | None = None):
     """A scan of one storage file: :class:`.scan.Scan` (MCAP) or :class:`Sqlite3Scan`."""
     if storage == "sqlite3":
-        return Sqlite3Scan(file, bag=bag)
+        return Sqlite3Scan(file, bag=bag, fast=fast)
     from .scan import Scan
 
     return Scan(file, fast=fast)
@@ -300,11 +300,13 @@ class Sqlite3Scan:
     older files); channel ids are 1, 2, ... in the order of the topics' rows. Messages come in
     ``timestamp`` order (what ``ros2 bag play`` plays), as :class:`.scan.MessageBatch` runs of
     MCAP message records; the publish time is the log time (the file keeps one time) and the
-    sequence counts per channel.
+    sequence counts per channel. ``fast`` False: list batches of message tuples instead (the
+    reference path, as :class:`.scan.Scan`'s).
     """
 
-    def __init__(self, path: Path, *, bag: dict | None = None):
+    def __init__(self, path: Path, *, bag: dict | None = None, fast: bool = True):
         self.path = Path(path)
+        self.fast = fast
         self.size = 0
         self.profile = "ros2"
         self.library = "rosbag2 sqlite3"
@@ -395,7 +397,7 @@ class Sqlite3Scan:
                     out[meta["name"]] = qos
         return out
 
-    def batches(self) -> Iterator[MessageBatch]:
+    def batches(self) -> Iterator[MessageBatch | list[tuple]]:
         """Yield the messages in timestamp order, as :class:`.scan.MessageBatch` runs of MCAP message records
         (built here from the rows, so that the column reader and the block copier read them as an MCAP
         file's); see :class:`.scan.Scan`."""
@@ -419,7 +421,7 @@ class Sqlite3Scan:
                         batch = self._batch(keys, values, topic_ids, times, payloads)
                         topic_ids, times, payloads, size = [], [], [], 0
                         if batch is not None:
-                            yield batch
+                            yield batch if self.fast else batch.tuples()
                 self.complete = True
             except GeneratorExit:
                 raise
@@ -433,7 +435,7 @@ class Sqlite3Scan:
         if times:
             batch = self._batch(keys, values, topic_ids, times, payloads)
             if batch is not None:
-                yield batch
+                yield batch if self.fast else batch.tuples()
         if self._skipped:
             self._problems.append(
                 f"skipped {self._skipped} messages with a timestamp outside 0 .. 2^63 ns or over "
