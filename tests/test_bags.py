@@ -486,3 +486,41 @@ def test_inspect_foxglove_frame_transforms(tmp_path):
     assert {("map", f"gate{i}") for i in range(3)} <= set(frames)
     replay = info["replay"]
     assert replay["pose_frame"] == "base_link" and replay["gate_frames"] == "gate*" and replay["world_frame"] == "map"
+
+
+# --------------------------------------------------------------------------- any listed path
+
+
+@pytest.fixture(scope="module")
+def nested_bag(tmp_path_factory):
+    """A bag folder inside a folder that also holds a .mcap (the file a crafted path would reach)."""
+    root = tmp_path_factory.mktemp("nested")
+    bag = write_rosbag(root / "b", bar_flight(2))
+    (bag / "sub").mkdir()
+    shutil.copy(bag / "b.mcap", bag / "sub" / "in.mcap")
+    shutil.copy(bag / "b.mcap", root / "out.mcap")
+    return bag
+
+
+def test_any_listed_path_stays_in_the_folder(nested_bag):
+    """Whatever relative_file_paths says, the files read are inside the bag folder, or it is a LogError."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    root = nested_bag.resolve()
+    parts = st.sampled_from(["..", ".", "sub", "b", "b.mcap", "in.mcap", "out.mcap", "", "/", "\\", "C:", "~"])
+
+    @settings(max_examples=200, deadline=None)
+    @given(st.lists(parts, min_size=1, max_size=5), st.sampled_from(["/", "\\", ""]))
+    def check(pieces, sep):
+        name = sep.join(pieces)
+        if not name:
+            return
+        _edit_metadata(nested_bag, relative_file_paths=[name])
+        try:
+            files = resolve_log(nested_bag).files
+        except LogError:
+            return
+        assert all(root in f.resolve().parents and f.is_file() for f in files), (name, files)
+
+    check()
