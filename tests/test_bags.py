@@ -289,6 +289,25 @@ def test_damaged_db3(tmp_path):
     one_line_error(run("inspect", db), "d.db3", "sqlite3")
 
 
+@pytest.mark.parametrize("topics", [5, "x", [1, {"topic_metadata": 3}, {"topic_metadata": {"name": 1}}], None])
+def test_db3_metadata_with_odd_topic_entries(tmp_path, topics):
+    """The QoS profiles a .db3's channels take from metadata.yaml: whatever the entries are, no internal error."""
+    bag = write_rosbag(tmp_path / "d", bar_flight(4), storage="sqlite3")
+    _edit_metadata(bag, topics_with_message_count=topics, ros_distro=["not", "a", "name"])
+    check_bar(read_log(bag), 4)
+
+
+def test_db3_channels_keep_the_qos_profiles_of_the_metadata(tmp_path):
+    bag = write_rosbag(tmp_path / "d", bar_flight(4), storage="sqlite3")
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    qos = {
+        t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"]
+        for t in info["topics_with_message_count"]
+    }
+    for channel in read_log(bag).channels:  # version 9: a YAML list, kept as its text
+        assert yaml.safe_load(channel.metadata["offered_qos_profiles"]) == qos[channel.topic]
+
+
 def test_unknown_type_in_a_pre_iron_db3_is_copied_not_decoded(tmp_path):
     import sqlite3
 

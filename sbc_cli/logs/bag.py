@@ -358,6 +358,7 @@ class Sqlite3Scan:
         store = None
         schema_ids: dict[tuple, int] = {}
         if len(reader.connections) > 65535:
+            reader.close()
             raise LogError(f"{len(reader.connections)} topics (MCAP channel ids are 16-bit)", self.path)
         ids = {}  # the file's topic row id -> the channel id (1, 2, ... in row order: 16-bit, as MCAP's)
         for conn in reader.connections:
@@ -387,12 +388,18 @@ class Sqlite3Scan:
         return reader, ids
 
     def _qos_of_topics(self) -> dict[str, str]:
-        """topic -> offered_qos_profiles (YAML text) from the metadata.yaml, where it gives them."""
+        """topic -> offered_qos_profiles (YAML text, as rosbag2's mcap channels keep it) from the
+        metadata.yaml, where it gives them."""
         out: dict[str, str] = {}
-        for entry in (self._bag or {}).get("topics_with_message_count") or ():
+        entries = (self._bag or {}).get("topics_with_message_count")
+        for entry in entries if isinstance(entries, list) else ():
             meta = entry.get("topic_metadata") if isinstance(entry, dict) else None
             if isinstance(meta, dict) and isinstance(meta.get("name"), str):
                 qos = meta.get("offered_qos_profiles")
+                if isinstance(qos, list):  # metadata version 9 keeps them as YAML, the channel as text
+                    import yaml
+
+                    qos = yaml.safe_dump(qos, sort_keys=False)
                 if isinstance(qos, str):
                     out[meta["name"]] = qos
         return out
