@@ -543,3 +543,30 @@ def test_any_listed_path_stays_in_the_folder(nested_bag):
         assert all(root in f.resolve().parents and f.is_file() for f in files), (name, files)
 
     check()
+
+
+def test_inspect_recognises_px4_and_mavros_topics(tmp_path):
+    """Recognised by type and name only (inspect decodes TF messages alone): the px4 and mavros conventions."""
+    from mcap.writer import Writer
+
+    path = tmp_path / "px4.mcap"
+    topics = [
+        ("/fmu/out/vehicle_odometry", "px4_msgs/msg/VehicleOdometry"),
+        ("/fmu/in/trajectory_setpoint", "px4_msgs/msg/TrajectorySetpoint"),
+        ("/mavros/setpoint_velocity/cmd_vel", "geometry_msgs/msg/TwistStamped"),
+        ("/debug/twist", "geometry_msgs/msg/Twist"),
+        ("/gates/poses", "geometry_msgs/msg/PoseArray"),
+    ]
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2")
+        for k, (topic, type_name) in enumerate(topics):
+            cid = w.register_channel(topic, "cdr", w.register_schema(type_name, "ros2msg", b""))
+            for i in range(3 + k):  # the debug twist has the most messages: the name wins
+                w.add_message(cid, log_time=T0_NS + i, data=b"\x00\x01\x00\x00", publish_time=T0_NS + i)
+        w.finish()
+    replay = inspect_log(path)["replay"]
+    assert replay["pose_topic"] == "/fmu/out/vehicle_odometry"
+    assert replay["cmd_topic"] == "/mavros/setpoint_velocity/cmd_vel"
+    assert replay["alternatives"]["command"] == ["/fmu/in/trajectory_setpoint", "/debug/twist"]
+    assert replay["gate_topic"] == ["/gates/poses"] and replay["missing"] == []
