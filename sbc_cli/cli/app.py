@@ -497,7 +497,9 @@ def query_cmd(
 
 @command("replay")
 def replay_cmd(
-    logs: Annotated[list[Path], typer.Argument(help="Flight log(s) (.mcap).")],
+    logs: Annotated[
+        list[Path], typer.Argument(help="Flight log(s): .mcap, .db3, a rosbag2 folder or its metadata.yaml.")
+    ],
     map_specs: Annotated[
         list[str] | None,
         typer.Option(
@@ -606,11 +608,14 @@ def _single(flag: str, values: list | None):
 
 def _check_replay_outputs(logs, map_path, out, report, plot, out_dir, dask, track=None) -> None:
     """Refuse outputs that are inputs (logs, the maps, the track) or each other, explicit or named in ``--out-dir``."""
+    from ..logs.bag import log_files, log_name
+
     inputs = {"map_path" if not name else f"map {name}": p for name, p in map_path.items()}
     inputs["track"] = track
     if len(logs) == 1 and out_dir is None and dask is None:
+        files = {f"log file {f.name}": f for f in log_files(logs[0])}  # the storage files of a bag
         guards.check_outputs(
-            "replay", {"out": out, "report_path": report, "plot_path": plot}, {"log": logs[0], **inputs}
+            "replay", {"out": out, "report_path": report, "plot_path": plot}, {"log": logs[0], **files, **inputs}
         )
         return
     guards.check_output_folder(out_dir)
@@ -618,7 +623,8 @@ def _check_replay_outputs(logs, map_path, out, report, plot, out_dir, dask, trac
         return
     for i, log in enumerate(logs):
         inputs[f"log {i + 1}" if len(logs) > 1 else "log"] = log
-    derived = [out_dir / f"{Path(log).stem}-{kind}" for log in logs for kind in ("safe.mcap", "report.json")]
+        inputs.update({f"log file {f.name}": f for f in log_files(log)})
+    derived = [out_dir / f"{log_name(log)}-{kind}" for log in logs for kind in ("safe.mcap", "report.json")]
     for path in derived:
         guards.check_outputs("replay", {"out_dir": path}, inputs)
 
@@ -728,13 +734,17 @@ def experiment_cmd(
 
 @command("inspect")
 def inspect_cmd(
-    path: Annotated[Path, typer.Argument(help="A map (.h5) or a flight log (.mcap).")],
+    path: Annotated[
+        Path, typer.Argument(help="A map (.h5), or a flight log: .mcap, .db3, a rosbag2 folder or its metadata.yaml.")
+    ],
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
+    verbose: Annotated[bool, typer.Option("--verbose", help="Also the full rosbag2 metadata of a bag.")] = False,
 ):
-    """Print a map's metadata, grid, distance range and provenance (or a log's topics)."""
+    """Print a map's metadata, grid, distance range and provenance, or a log's channels, TF frames and the
+    suggested `sbc replay` command."""
     from .inspect import inspect_path
 
-    render.show_inspection(inspect_path(path), console, as_json)
+    render.show_inspection(inspect_path(path, verbose=verbose), console, as_json)
 
 
 def _redeliver_dropped_interrupts(unraisable) -> None:
