@@ -35,6 +35,11 @@ __all__ = [
     "world_from_gate_points",
     "gate_from_world_vectors",
     "world_from_gate_vectors",
+    "ENU_FROM_NED",
+    "FRD_FROM_FLU",
+    "enu_from_ned_vectors",
+    "ned_from_enu_vectors",
+    "quaternion_wxyz_enu_flu_from_ned_frd",
 ]
 
 # a quaternion shorter than this cannot be normalised meaningfully
@@ -269,3 +274,37 @@ def world_from_gate_vectors(vectors_gate, pose: GatePose) -> np.ndarray:
     """v_world = R v_gate (no translation): vectors (..., 3) -> (..., 3)."""
     v = _as_vectors(vectors_gate, "vectors_gate", 3)
     return _rot(pose._R, v)
+
+
+# -- NED / FRD (PX4, MAVLink) and ENU / FLU (ROS, REP 103)
+#: M with v_enu = M v_ned: east = y_ned, north = x_ned, up = -z_ned (a rotation: 180 deg about (1, 1, 0)/sqrt 2)
+ENU_FROM_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+#: M with v_frd = M v_flu: forward = x, right = -left, down = -up (a rotation: 180 deg about x)
+FRD_FROM_FLU = np.diag([1.0, -1.0, -1.0])
+# the same two rotations as wxyz quaternions
+_Q_ENU_FROM_NED = np.array([0.0, np.sqrt(0.5), np.sqrt(0.5), 0.0])
+_Q_FRD_FROM_FLU = np.array([0.0, 1.0, 0.0, 0.0])
+
+
+def enu_from_ned_vectors(vectors_ned) -> np.ndarray:
+    """(y, x, -z): vectors or points (..., 3) in a NED frame -> the same in ENU (its own inverse)."""
+    v = np.asarray(vectors_ned, dtype=float)
+    return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)
+
+
+def ned_from_enu_vectors(vectors_enu) -> np.ndarray:
+    """(y, x, -z): vectors or points (..., 3) in an ENU frame -> the same in NED."""
+    return enu_from_ned_vectors(vectors_enu)
+
+
+def quaternion_wxyz_enu_flu_from_ned_frd(q_ned_frd_wxyz) -> np.ndarray:
+    """q_enu_flu = q_enu_ned q_ned_frd q_frd_flu (..., 4) wxyz: a PX4 attitude (FRD body -> NED world,
+    as in ``px4_msgs/VehicleOdometry.q``) as the ROS one (FLU body -> ENU world).
+
+    PX4 yaw 0 (nose north) is ENU yaw +90 deg; PX4 yaw +90 deg (nose east) is ENU yaw 0.
+    Not normalised: a zero or NaN quaternion stays one (the reader skips it); the sign is chosen
+    with w >= 0 (q and -q are the same rotation).
+    """
+    q = np.asarray(q_ned_frd_wxyz, dtype=float)
+    out = concatenate_quaternions(concatenate_quaternions(_Q_ENU_FROM_NED, q), _Q_FRD_FROM_FLU)
+    return np.where(out[..., :1] < 0, -out, out)

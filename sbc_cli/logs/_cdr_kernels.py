@@ -43,7 +43,7 @@ import numpy as np
 from ..jit import njit
 from ._bytes_kernels import intern_spans
 
-__all__ = ["distinct_strings", "odometry", "pose_stamped", "twist_stamped"]
+__all__ = ["distinct_strings", "odometry", "pose_stamped", "twist", "twist_stamped"]
 
 
 # --------------------------------------------------------------------------- primitives
@@ -205,6 +205,34 @@ def twist_stamped(buf, starts, ends, sec_signed=True):
     ok : (n,) bool
     """
     return _stamped(buf, starts, ends, sec_signed, 6)
+
+
+@njit(cache=True, nogil=True)
+def twist(buf, starts, ends):
+    """Decode geometry_msgs/msg/Twist payloads (no header: six float64 right after the encapsulation).
+
+    Parameters
+    ----------
+    buf : (B,) uint8
+    starts, ends : (n,) int64
+
+    Returns
+    -------
+    values : (n, 6) float64
+        ``linear x, y, z, angular x, y, z``.
+    ok : (n,) bool
+    """
+    n = starts.shape[0]
+    bits = np.zeros((n, 6), np.uint64)
+    ok = np.zeros(n, np.bool_)
+    for i in range(n):
+        s = starts[i]
+        le = _endian(buf, s, ends[i])
+        if le < 0 or ends[i] - (s + 4) < 48:
+            continue
+        _floats(buf, s + 4, le == 1, bits, i, 0, 6)
+        ok[i] = True
+    return bits.view(np.float64), ok
 
 
 @njit(cache=True, nogil=True)

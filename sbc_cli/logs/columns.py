@@ -22,9 +22,26 @@ import numpy as np
 import orjson
 
 from ._ros2compat import flat_layout
-from .schemas import ROS2_MSGDEFS, command_frame, gate_frame
+from .schemas import ROS2_MSGDEFS, command_frame, gate_frame, gate_pose_frame
 
-__all__ = ["SPLIT_MIN", "JsonFields", "cdr_rows", "cdr_standard", "in_two_threads", "json_fields", "json_rows"]
+#: ROS 2 types the CDR kernels decode (given the standard layout)
+_CDR_KINDS = (
+    "geometry_msgs/msg/PoseStamped",
+    "geometry_msgs/msg/TwistStamped",
+    "geometry_msgs/msg/Twist",
+    "nav_msgs/msg/Odometry",
+)
+
+__all__ = [
+    "SPLIT_MIN",
+    "JsonFields",
+    "cdr_rows",
+    "cdr_stamps",
+    "cdr_standard",
+    "in_two_threads",
+    "json_fields",
+    "json_rows",
+]
 
 #: messages; below, handing half of a batch to a thread costs about what it saves
 SPLIT_MIN = 4096
@@ -259,52 +276,103 @@ def cdr_standard(kind: str, schema) -> bool:
     field layout, which the CDR kernels decode."""
     return (
         schema is not None
-        and kind in ROS2_MSGDEFS
+        and kind in _CDR_KINDS
         and _standard_layout(kind) is not None
         and flat_layout(schema.name, schema.data.decode("utf-8", "replace")) == _standard_layout(kind)
     )
 
 
-def cdr_rows(kind: str, role: str, buf, starts, ends):
-    """:func:`json_rows` for ROS 2 messages of type ``kind`` with the standard layout."""
+def _gate_name(name: str, topic_id: int | None) -> tuple[str, int] | None:
+    """(frame, gate id) of a gate pose's frame_id, as :func:`.rows.gate_row` reads it, or None."""
+    named = gate_frame(name)
+    if named is not None:
+        return named
+    if topic_id is None:
+        return None
+    try:
+        return gate_pose_frame(name, ""), topic_id
+    except ValueError:
+        return None
+
+
+def _odometry_twist_frame(child: str, parent: str) -> str | None:
+    """The frame of an Odometry's twist, as :func:`.rows.command_row` reads it (None: it raises)."""
+    if not child:
+        try:
+            return command_frame(parent, "")
+        except ValueError:
+            return None
+    try:
+        return "world" if command_frame(child, "") == "world" else "body"
+    except ValueError:
+        return "body"  # nav_msgs: child_frame_id is the moving body, whatever its name
+
+
+def cdr_rows(kind: str, role: str, buf, starts, ends, frame: str | None = None, gate_id: int | None = None):
+    """:func:`json_rows` for ROS 2 messages of type ``kind`` with the standard layout.
+
+    ``frame``: the command frame given for the topic (over the messages' frame_id); ``gate_id``:
+    the gate id the topic carries (for gate poses with a standard frame_id).
+    """
     from . import _cdr_kernels as C
 
     n = len(starts)
+    frames = ("world", "body")
     if kind == "nav_msgs/msg/Odometry":
-        pose, twist, frame, child, _, ok = in_two_threads(C.odometry, buf, starts, ends)
+        pose, twist, parent_span, child, _, ok = in_two_threads(C.odometry, buf, starts, ends)
         if role == "pose":
             return pose, None, ok
         # the twist of an Odometry message is expressed in child_frame_id (or the header's)
         children, child_id = C.distinct_strings(buf, child)
-        parents, parent_id = C.distinct_strings(buf, frame)
-        # one name per distinct (child, parent) pair
+        parents, parent_id = C.distinct_strings(buf, parent_span)
+        # one frame per distinct (child, parent) pair
         width = max(len(parents), 1)
         pair, name_id = np.unique(child_id * width + parent_id, return_inverse=True)
-        names = [children[c] or parents[f] for c, f in zip(*np.divmod(pair, width))]
-        rows, where = twist[:, :3], "Odometry twist"
+        kinds = [_odometry_twist_frame(children[c], parents[f]) for c, f in zip(*np.divmod(pair, width))]
+        rows = twist[:, :3]
+    elif kind == "geometry_msgs/msg/Twist":
+        values, ok = in_two_threads(C.twist, buf, starts, ends)
+        rows, kinds, name_id = values[:, :3], [frame or "body"], np.zeros(n, np.int64)
     elif kind == "geometry_msgs/msg/TwistStamped":
-        values, frame, _, ok = in_two_threads(C.twist_stamped, buf, starts, ends)
-        (names, name_id), rows, where = C.distinct_strings(buf, frame), values[:, :3], "TwistStamped"
+        values, span, _, ok = in_two_threads(C.twist_stamped, buf, starts, ends)
+        names, name_id = C.distinct_strings(buf, span)
+        rows, kinds = values[:, :3], []
+        for name in names:
+            try:
+                kinds.append(command_frame(name, ""))
+            except ValueError:
+                kinds.append(None)  # the reference words the error
     else:  # PoseStamped
-        values, frame, _, ok = in_two_threads(C.pose_stamped, buf, starts, ends)
+        values, span, _, ok = in_two_threads(C.pose_stamped, buf, starts, ends)
         if role == "pose":
             return values, None, ok
-        names, name_id = C.distinct_strings(buf, frame)
-        named = [gate_frame(name) for name in names]
-        frames = sorted({g[0] for g in named if g})
+        names, name_id = C.distinct_strings(buf, span)
+        named = [_gate_name(name, gate_id) for name in names]
+        frames = tuple(sorted({g[0] for g in named if g}))
         code = {f: i for i, f in enumerate(frames)}
         # per distinct name: gate id, index of its frame (-1: not a gate frame name)
         gate_of = np.array([g[1] if g else -1 for g in named], dtype=np.float64)
         frame_of = np.array([code[g[0]] if g else -1 for g in named], dtype=np.int64)
         index = frame_of[name_id]
         rows = np.column_stack([gate_of[name_id], values, np.full((n, 4), math.nan)]) if n else np.empty((0, 12))
-        return rows, (tuple(frames), index), ok & (index >= 0)
-    kinds = []
-    for name in names:
-        try:
-            kinds.append(command_frame(name, where))
-        except ValueError:
-            kinds.append(None)  # the reference words the error
-    frames = ("world", "body")
+        return rows, (frames, index), ok & (index >= 0)
+    if frame is not None:  # given for the topic: over the messages' own
+        kinds, name_id = [frame], np.zeros(n, np.int64)
     index = np.array([frames.index(k) if k else -1 for k in kinds], dtype=np.int64)[name_id]
     return np.ascontiguousarray(rows), (frames, index), ok & (index >= 0)
+
+
+def cdr_stamps(kind: str, buf, starts, ends) -> np.ndarray | None:
+    """``header.stamp`` (n,) int64 ns of ROS 2 messages of a :func:`cdr_standard` ``kind`` (0 where the
+    kernel refuses the message), None for a type without a header (``Twist``)."""
+    from . import _cdr_kernels as C
+
+    kernel = {
+        "nav_msgs/msg/Odometry": C.odometry,
+        "geometry_msgs/msg/TwistStamped": C.twist_stamped,
+        "geometry_msgs/msg/PoseStamped": C.pose_stamped,
+    }.get(kind)
+    if kernel is None:
+        return None
+    *_, stamp, ok = in_two_threads(kernel, buf, starts, ends)
+    return np.where(ok, stamp[:, 0] * 1_000_000_000 + stamp[:, 1], 0)

@@ -29,22 +29,41 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Iterable, Iterator
+from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from ..errors import LogError
-from .columns import cdr_rows, cdr_standard, json_fields, json_rows
-from .rows import ROW_WIDTH, command_row, gate_row, pose_row, truth_rows
+from ..errors import InputError, LogError
+from .columns import cdr_rows, cdr_stamps, cdr_standard, json_fields, json_rows
+from .rows import (
+    MULTI_ROW_TYPES,
+    ROW_WIDTH,
+    command_row,
+    field_path,
+    frame_id_of,
+    gate_row,
+    gate_rows,
+    pose_row,
+    stamp_ns,
+    truth_rows,
+)
 from .scan import MessageBatch, Scan, first_seen, report_problems, summary_message_counts
-from .schemas import BOUNDS_METADATA, ROLE_TYPES, canonical_type
+from .schemas import (
+    BOUNDS_METADATA,
+    ROLE_TYPES,
+    canonical_type,
+    gate_topic_id,
+    matches_gate_topic,
+    mavros_command_frame,
+)
 from .types import DEFAULT_TOPICS, ChannelInfo, FlightLog, LogMessage, LogTopics
 
 __all__ = ["iter_log_messages", "read_log"]
 
 _NS = 1_000_000_000
-_ROW_OF = {"pose": pose_row, "command": command_row, "gate": gate_row}
+TIME_SOURCES = ("log", "stamp")
 # roles whose messages may share a time (several gates at once); the others strictly increase
 _SAME_TIME_ROLES = ("gate", "truth")
 _MALFORMED = (ValueError, KeyError, TypeError, AttributeError, OverflowError)
@@ -257,6 +276,24 @@ class _Route(NamedTuple):
     role: str | None
     kind: str | None = None  # the canonical type name
     decode: Any = None  # the channel's decoder
+    row: Any = None  # payload -> (rows, frame): the reference reader of this topic
+    fast: bool = False  # the column reader may read it (one row a message, the standard fields)
+    frame: str | None = None  # the command frame given or implied by the topic (mavros), over the messages'
+    gate_id: int | None = None  # the gate id the topic carries (per-gate topics)
+
+
+def _one_row(fn):
+    def row(payload):
+        values, frame = fn(payload)
+        return [values], frame
+
+    return row
+
+
+def _gate_patterns(gate) -> tuple[str, ...]:
+    if not gate:
+        return ()
+    return (gate,) if isinstance(gate, str) else tuple(gate)
 
 
 def _fmt_ns(ns: int) -> str:
@@ -266,8 +303,22 @@ def _fmt_ns(ns: int) -> str:
 class _LogReader:
     """One :func:`read_log`: a :class:`Scan` of the file, routed topic by topic."""
 
-    def __init__(self, path: Path, topics: LogTopics, strict: bool, fast: bool):
+    def __init__(self, path: Path, topics: LogTopics, strict: bool, fast: bool, cmd_frame: str | None = None):
         self.path, self.topics, self.strict = path, topics, strict
+        if topics.time_source not in TIME_SOURCES:
+            raise InputError(
+                f"time_source must be 'log' or 'stamp', got {topics.time_source!r}", parameter="time_source"
+            )
+        if cmd_frame not in (None, "world", "body"):
+            raise InputError(f"cmd_frame must be 'world' or 'body', got {cmd_frame!r}", parameter="cmd_frame")
+        self.stamped = topics.time_source == "stamp"
+        self.cmd_frame = cmd_frame
+        try:
+            self.cmd_field = field_path(topics.cmd_field) if topics.cmd_field else None
+        except ValueError as exc:
+            raise InputError(str(exc), parameter="cmd_field") from None
+        self.gate_patterns = _gate_patterns(topics.gate)
+        self.cmd_frame_id: str | None = None
         self.scan = Scan(path, fast=fast)
         self.decoders = _Decoders(self.scan)
         self.hints = summary_message_counts(path)
@@ -276,15 +327,15 @@ class _LogReader:
         except OSError:
             self.file_size = 0
         self.roles = {"pose": topics.pose, "command": topics.command}
-        if topics.gate:
-            self.roles["gate"] = topics.gate
+        if self.gate_patterns:
+            self.roles["gate"] = ", ".join(self.gate_patterns)
         if topics.truth:
             self.roles["truth"] = topics.truth
-        self.role_of = {topic: role for role, topic in self.roles.items()}
+        self.role_of = {topic: role for role, topic in self.roles.items() if role != "gate"}
         self.skipped: dict[str, int] = {}
         self.reasons: dict[str, str] = {}  # topic -> why its first message was skipped
         self.per_topic: dict[str, _Topic] = {}  # in the order topics are first seen
-        self.schema_of: dict[str, str] = {}  # role -> canonical type
+        self.schema_of: dict[str, str] = {}  # topic -> canonical type
         self.command_info: ChannelInfo | None = None
         # per channel id; forgotten when channels are (re)defined (an id may then name
         # another topic, with another schema)
@@ -317,6 +368,8 @@ class _LogReader:
         acc = self.per_topic.get(topic)
         if acc is None:
             role = self.role_of.get(topic)
+            if role is None and matches_gate_topic(self.gate_patterns, topic) is not None:
+                role = "gate"
             # an announced count beyond one message per 16 bytes of file is not believed
             capacity = min(self.hints.get(topic, 0), self.file_size // 16) if role is not None else 0
             acc = self.per_topic[topic] = _Topic(topic, role, capacity)
@@ -324,9 +377,34 @@ class _LogReader:
         if role is None:
             route = _Route(acc, None)
         else:
-            route = _Route(acc, role, self._check(channel_id, topic, role), self.decoders.decoder(channel_id))
+            kind = self._check(channel_id, topic, role)
+            route = self._reading(acc, role, kind, self.decoders.decoder(channel_id))
         self.routes[channel_id] = route
         return route
+
+    def _reading(self, acc: _Topic, role: str, kind: str, decode) -> _Route:
+        """The route of a topic read for ``role``: its row reader, and whether the column reader applies."""
+        topic = acc.topic
+        if role == "pose":
+            return _Route(acc, role, kind, decode, _one_row(partial(pose_row, kind)), True)
+        if role == "command":
+            frame = self.cmd_frame or mavros_command_frame(topic)
+            row = partial(command_row, kind, frame=frame, field=self.cmd_field)
+            return _Route(acc, role, kind, decode, _one_row(row), self.cmd_field is None, frame)
+        if role == "truth":
+            return _Route(acc, role, kind, decode, lambda p: (truth_rows(kind, p), None))
+        if kind in MULTI_ROW_TYPES:  # a PoseArray of gates
+            return _Route(acc, role, kind, decode, partial(gate_rows, kind))
+        pattern = matches_gate_topic(self.gate_patterns, topic)
+        gate_id, why = None, None
+        try:
+            gate_id = gate_topic_id(pattern, topic)
+        except ValueError as exc:
+            if "*" in pattern or "?" in pattern:  # a glob is for per-gate topics: each must name its gate
+                raise LogError(f"{exc} (gate topics {', '.join(self.gate_patterns)})", self.path) from None
+            why = str(exc)  # a single topic: sbc's 'world/gate_<id>' frame names may give the ids
+        row = partial(gate_row, kind, topic_id=gate_id, topic_error=why)
+        return _Route(acc, role, kind, decode, _one_row(row), True, None, gate_id)
 
     def _check(self, channel_id: int, topic: str, role: str) -> str:
         """The canonical type of a channel read for ``role``; LogError if it is not one the role reads."""
@@ -336,17 +414,21 @@ class _LogReader:
         info = self.scan.channel_info(channel_id)
         kind = canonical_type(info.schema_name)
         allowed = ROLE_TYPES[role]
-        if kind not in allowed.get(info.message_encoding, ()) or (
-            info.message_encoding == "cdr" and info.schema_encoding != "ros2msg"
-        ):
+        if role == "command" and self.cmd_field is not None:  # any type with that field
+            known = info.message_encoding == "json" or (
+                info.message_encoding == "cdr" and info.schema_encoding == "ros2msg"
+            )
+        else:
+            known = kind in allowed.get(info.message_encoding, ())
+        if not known or (info.message_encoding == "cdr" and info.schema_encoding != "ros2msg"):
             expected = ", ".join(f"{n} ({e})" for e, names in allowed.items() for n in names)
             raise LogError(
                 f"topic {topic} has unknown schema {info.schema_name!r} (schema encoding {info.schema_encoding!r}, "
                 f"message encoding {info.message_encoding!r}); expected one of: {expected}",
                 self.path,
             )
-        if self.schema_of.setdefault(role, kind) != kind:
-            raise LogError(f"topic {topic} mixes schemas {self.schema_of[role]!r} and {kind!r}", self.path)
+        if self.schema_of.setdefault(topic, kind) != kind:
+            raise LogError(f"topic {topic} mixes schemas {self.schema_of[topic]!r} and {kind!r}", self.path)
         if role == "command":
             self.command_info = info
         self.checked[channel_id] = kind
@@ -365,30 +447,40 @@ class _LogReader:
         self.skipped[topic] = self.skipped.get(topic, 0) + 1
         self.reasons.setdefault(topic, why)
 
-    @staticmethod
-    def _take(route: _Route, data: bytes) -> tuple:
-        """(rows, frame, None) of one message, or (None, None, why it is skipped)."""
+    def _take(self, route: _Route, data: bytes, log_time: int) -> tuple:
+        """(rows, frame, None, time) of one message, or (None, None, why it is skipped, None).
+
+        ``time`` is ``log_time``, or with time_source 'stamp' the message's own stamp."""
         try:
             payload = route.decode(data)
         except Exception as exc:  # noqa: BLE001 - a broken payload, whatever the decoder says
-            return None, None, f"malformed message (cannot decode: {exc!r})"
-        if route.role == "truth":  # several rows per message
-            try:
-                new = truth_rows(route.kind, payload)
-            except _MALFORMED as exc:
-                return None, None, f"malformed message ({exc})"
-            if not np.all(np.isfinite(np.asarray(new, dtype=float))):
-                return None, None, "non-finite values"
-            return new, None, None
+            return None, None, f"malformed message (cannot decode: {exc!r})", None
         try:
-            row, frame = _ROW_OF[route.role](route.kind, payload)
-            checked = row[:8] if route.role == "gate" else row  # bounds may be NaN: unknown
-            finite = math.isfinite(sum(checked)) or all(map(math.isfinite, checked))
+            new, frame = route.row(payload)
+            time = self._stamp(route, payload) if self.stamped else log_time
+            if route.role == "command" and self.cmd_frame_id is None:
+                self.cmd_frame_id = frame_id_of(route.kind, payload)
+            if len(new) == 1:
+                row = new[0]
+                checked = row[:8] if route.role == "gate" else row  # bounds may be NaN: unknown
+                finite = math.isfinite(sum(checked)) or all(map(math.isfinite, checked))
+            else:
+                finite = len(new) == 0 or bool(np.isfinite(np.asarray(new, dtype=float)[:, :8]).all())
         except _MALFORMED as exc:
-            return None, None, f"malformed message ({exc})"
+            return None, None, f"malformed message ({exc})", None
         if not finite:
-            return None, None, "non-finite values"
-        return [row], frame, None
+            return None, None, "non-finite values", None
+        return new, frame, None, time
+
+    def _stamp(self, route: _Route, payload) -> int:
+        """The message's own time (time_source 'stamp'); LogError for a type without one."""
+        stamp = stamp_ns(route.kind, payload)
+        if stamp is None:
+            raise LogError(
+                f"topic {route.topic.topic} ({route.kind}) has no header stamp: read it with time_source 'log'",
+                self.path,
+            )
+        return stamp
 
     def _read_messages(self, batch: list[tuple]) -> None:
         for channel_id, log_time, data, _, _ in batch:
@@ -404,14 +496,14 @@ class _LogReader:
             ):
                 raise self._order_error(acc, acc.count - 1, log_time, previous)
             acc.last_time = log_time
-            new, frame, why = self._take(route, data)
+            new, frame, why, time = self._take(route, data, log_time)
             if why is not None:
                 self._skip(acc.topic, why)
                 continue
             if frame is not None:
                 acc.frames.add(frame)
             acc.rows.extend(new)
-            acc.times.extend([log_time] * len(new))
+            acc.times.extend([time] * len(new))
 
     # -- per batch (the column reader)
     def _read_columns(self, batch: MessageBatch) -> bool:
@@ -456,31 +548,44 @@ class _LogReader:
         acc.last_time = int(times[-1])
         starts, ends = batch.start[sel], batch.end[sel]
         data = batch.data
-        if role == "truth":  # several rows per message: one by one
+        is_json = json_fields(kind) is not None
+        if not route.fast or (self.stamped and is_json):  # message by message (JSON stamps: not in the tries)
             for t, a, b in zip(times.tolist(), starts.tolist(), ends.tolist()):
-                new, _, why = self._take(route, data[a:b])
+                new, frame, why, time = self._take(route, data[a:b], t)
                 if why is not None:
                     self._skip(acc.topic, why)
                 else:
+                    if frame is not None:
+                        acc.frames.add(frame)
                     acc.rows.extend(new)
-                    acc.times.extend([t] * len(new))
+                    acc.times.extend([time] * len(new))
             return
+        if role == "command" and self.cmd_frame_id is None:
+            self._take(route, data[int(starts[0]) : int(ends[0])], int(times[0]))  # its frame_id, once
         frames = None
-        if json_fields(kind) is not None:
+        standard = not is_json and self._cdr_standard(int(batch.channel[sel[0]]), kind)
+        if is_json:
             rows, frames, ok = json_rows(kind, batch.buf, starts, ends)
-        elif self._cdr_standard(int(batch.channel[sel[0]]), kind):
-            rows, frames, ok = cdr_rows(kind, role, batch.buf, starts, ends)
+            if route.frame is not None and frames is not None:  # cmd_frame given: over the messages'
+                frames = (("world", "body"), np.full(len(sel), ("world", "body").index(route.frame)))
+        elif standard:
+            rows, frames, ok = cdr_rows(kind, role, batch.buf, starts, ends, route.frame, route.gate_id)
         else:
             rows, ok = np.zeros((len(sel), ROW_WIDTH[role])), np.zeros(len(sel), bool)
+        if self.stamped:
+            times = cdr_stamps(kind, batch.buf, starts, ends) if standard else times.copy()
+            if times is None:  # a type without a stamp
+                self._stamp(route, None)
         keep = ok.copy()
         why_of: dict[int, str] = {}
         frame_of: dict[int, str] = {}
         for i in np.flatnonzero(~ok).tolist():  # what the kernels left to the reference
-            new, frame, why = self._take(route, data[int(starts[i]) : int(ends[i])])
+            new, frame, why, time = self._take(route, data[int(starts[i]) : int(ends[i])], int(times[i]))
             if why is not None:
                 why_of[i] = why
             else:
                 rows[i] = new[0]
+                times[i] = time
                 keep[i] = True
                 if frame is not None:
                     frame_of[i] = frame
@@ -526,19 +631,34 @@ class _LogReader:
         rows = {role: np.empty((0, ROW_WIDTH[role])) for role in roles}
         times = {role: np.zeros(0, np.int64) for role in roles}
         frames: dict[str, set[str]] = {role: set() for role in roles}
+        read: dict[str, list[_Topic]] = {role: [] for role in roles}
         for acc in self.per_topic.values():
             if acc.role is not None:
-                times[acc.role], rows[acc.role] = acc.arrays()
-                frames[acc.role] = acc.frames
+                read[acc.role].append(acc)
+                frames[acc.role] |= acc.frames
+        for role, accs in read.items():
+            parts = [acc.arrays() for acc in accs]
+            if self.stamped:
+                for acc, (t, _) in zip(accs, parts):
+                    self._check_stamps(acc, t)
+            if len(parts) == 1:
+                times[role], rows[role] = parts[0]
+            elif parts:  # several gate topics: one table in time order (stable: a topic's order kept)
+                t = np.concatenate([p[0] for p in parts])
+                order = np.argsort(t, kind="stable")
+                times[role], rows[role] = t[order], np.concatenate([p[1] for p in parts])[order]
 
         # a missing topic in a damaged file is most likely the damage: say so
         damage = "; ".join(self.scan.warnings())
         damage = f"; the file is damaged: {damage}" if damage else ""
         for role in ("pose", "command", "gate"):
-            if role in roles and roles[role] not in counts:
+            if role in roles and not read[role] and not (role != "gate" and roles[role] in counts):
                 listed = ", ".join(sorted(counts)) or "none"
                 what = "velocity commands" if role == "command" else f"{role} messages"
-                raise LogError(f"no {what}: topic {roles[role]} is missing (topics present: {listed}){damage}", path)
+                missing = f"topic {roles[role]} is missing"
+                if role == "gate" and any("*" in p or "?" in p for p in self.gate_patterns):
+                    missing = f"no topic matches {roles[role]}"
+                raise LogError(f"no {what}: {missing} (topics present: {listed}){damage}", path)
         if not len(rows["command"]):
             raise LogError(
                 f"no usable velocity commands on {topics.command} ({self.skipped.get(topics.command, 0)} skipped: "
@@ -547,7 +667,8 @@ class _LogReader:
             )
         for role in ("command", "gate"):
             if len(frames.get(role, ())) > 1:
-                raise LogError(f"topic {roles[role]} mixes frames {sorted(frames[role])}", path)
+                what = "topic" if len(read.get(role, ())) < 2 else "topics"
+                raise LogError(f"{what} {roles[role]} mixes frames {sorted(frames[role])}", path)
 
         problems = [
             f"skipped {n} messages on {topic}: {self.reasons[topic]}" for topic, n in sorted(self.skipped.items())
@@ -598,11 +719,30 @@ class _LogReader:
             skipped=dict(sorted(self.skipped.items())),
             metadata=metadata,
             warnings=tuple(problems),
+            cmd_frame_id=self.cmd_frame_id or "",
+            cmd_type=self.schema_of.get(topics.command, ""),
         )
+
+    def _check_stamps(self, acc: _Topic, times: np.ndarray) -> None:
+        """With time_source 'stamp': the stamps of a topic must increase as its log times do."""
+        d = np.diff(times)
+        bad = (d < 0) if acc.role in _SAME_TIME_ROLES else (d <= 0)
+        if bad.any():
+            i = int(np.argmax(bad)) + 1
+            raise LogError(
+                f"header stamps do not increase on {acc.topic}: message {i} (of those read) stamped "
+                f"{_fmt_ns(int(times[i]))} follows one stamped {_fmt_ns(int(times[i - 1]))}; read it with time_source 'log'",
+                self.path,
+            )
 
 
 def read_log(
-    path: str | Path, topics: LogTopics = DEFAULT_TOPICS, *, strict: bool = False, fast: bool = True
+    path: str | Path,
+    topics: LogTopics = DEFAULT_TOPICS,
+    *,
+    strict: bool = False,
+    fast: bool = True,
+    cmd_frame: str | None = None,
 ) -> FlightLog:
     """Read a flight log into whole arrays.
 
@@ -618,6 +758,9 @@ def read_log(
     fast : bool
         Read with the compiled column reader where it applies (False: every message with
         the reference reader; the same result, slower; for testing).
+    cmd_frame : {"world", "body"}, optional
+        The frame of the commands, over what the messages say (an unstamped ``Twist`` is in
+        the body frame unless this says otherwise; mavros' setpoint topics are in the world).
 
     Returns
     -------
@@ -631,4 +774,4 @@ def read_log(
         backwards on a topic; a chunk declares an absurd decompressed size.
     """
     path = Path(path)
-    return _LogReader(path, topics, strict, fast).read()
+    return _LogReader(path, topics, strict, fast, cmd_frame).read()

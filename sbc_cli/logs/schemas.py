@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Iterable
 from functools import cache
 from importlib import resources
 
@@ -15,9 +16,14 @@ __all__ = [
     "JSON_SCHEMAS",
     "ROLE_TYPES",
     "ROS2_MSGDEFS",
+    "PX4_TYPES",
     "canonical_type",
     "command_frame",
     "gate_frame",
+    "gate_pose_frame",
+    "gate_topic_id",
+    "mavros_command_frame",
+    "matches_gate_topic",
     "load_schema",
     "schema_bytes",
 ]
@@ -69,6 +75,25 @@ ROS2_MSGDEFS = {
         "std_msgs/Header header\nPose pose\n", _HEADER, _TIME, _POSE, _POINT, _QUAT
     ),
     "geometry_msgs/msg/TwistStamped": _msgdef("std_msgs/Header header\nTwist twist\n", _HEADER, _TIME, _TWIST, _VEC3),
+    "geometry_msgs/msg/Twist": _msgdef("Vector3 linear\nVector3 angular\n", _VEC3),
+    "geometry_msgs/msg/PoseArray": _msgdef(
+        "std_msgs/Header header\nPose[] poses\n", _HEADER, _TIME, _POSE, _POINT, _QUAT
+    ),
+    # px4_msgs (PX4/px4_msgs, release 1.15 and later, MESSAGE_VERSION 0), comments dropped
+    "px4_msgs/msg/TrajectorySetpoint": (
+        "uint32 MESSAGE_VERSION = 0\nuint64 timestamp\nfloat32[3] position\nfloat32[3] velocity\n"
+        "float32[3] acceleration\nfloat32[3] jerk\nfloat32 yaw\nfloat32 yawspeed\n"
+    ),
+    "px4_msgs/msg/VehicleOdometry": (
+        "uint32 MESSAGE_VERSION = 0\nuint64 timestamp\nuint64 timestamp_sample\n"
+        "uint8 pose_frame\nuint8 POSE_FRAME_UNKNOWN = 0\nuint8 POSE_FRAME_NED = 1\nuint8 POSE_FRAME_FRD = 2\n"
+        "float32[3] position\nfloat32[4] q\n"
+        "uint8 velocity_frame\nuint8 VELOCITY_FRAME_UNKNOWN = 0\nuint8 VELOCITY_FRAME_NED = 1\n"
+        "uint8 VELOCITY_FRAME_FRD = 2\nuint8 VELOCITY_FRAME_BODY_FRD = 3\n"
+        "float32[3] velocity\nfloat32[3] angular_velocity\n"
+        "float32[3] position_variance\nfloat32[3] orientation_variance\nfloat32[3] velocity_variance\n"
+        "uint8 reset_counter\nint8 quality\n"
+    ),
     "nav_msgs/msg/Odometry": _msgdef(
         "std_msgs/Header header\nstring child_frame_id\n"
         "geometry_msgs/PoseWithCovariance pose\ngeometry_msgs/TwistWithCovariance twist\n",
@@ -84,21 +109,41 @@ ROS2_MSGDEFS = {
     ),
 }
 
+#: the px4_msgs types read (NED world, FRD body; converted to ENU / FLU by :mod:`sbc_cli.frames`)
+PX4_TYPES = ("px4_msgs/msg/TrajectorySetpoint", "px4_msgs/msg/VehicleOdometry")
+
 #: role -> message encoding -> the (canonical) type names read for it
 ROLE_TYPES = {
-    "pose": {"json": ("foxglove.PoseInFrame",), "cdr": ("geometry_msgs/msg/PoseStamped", "nav_msgs/msg/Odometry")},
-    "command": {"json": ("sbc.VelocityCommand",), "cdr": ("geometry_msgs/msg/TwistStamped", "nav_msgs/msg/Odometry")},
-    "gate": {"json": ("sbc.GateEstimate",), "cdr": ("geometry_msgs/msg/PoseStamped",)},
+    "pose": {
+        "json": ("foxglove.PoseInFrame",),
+        "cdr": ("geometry_msgs/msg/PoseStamped", "nav_msgs/msg/Odometry", "px4_msgs/msg/VehicleOdometry"),
+    },
+    "command": {
+        "json": ("sbc.VelocityCommand",),
+        "cdr": (
+            "geometry_msgs/msg/TwistStamped",
+            "geometry_msgs/msg/Twist",
+            "nav_msgs/msg/Odometry",
+            "px4_msgs/msg/TrajectorySetpoint",
+        ),
+    },
+    "gate": {"json": ("sbc.GateEstimate",), "cdr": ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseArray")},
     "truth": {"json": ("sbc.GateTruth",), "cdr": ("geometry_msgs/msg/PoseStamped",)},
 }
 
 #: MCAP metadata record with the gate-estimate error bounds of a ROS 2 log
 BOUNDS_METADATA = "sbc.gate_error_bounds"
 
-# ROS 2 frame names accepted for the command frame
-_WORLD_FRAMES = {"world", "map", "odom"}
+# ROS 2 frame names: world frames (REP 105), and the drone's body frame
+_WORLD_FRAMES = {"world", "map"}
 _BODY_FRAMES = {"body", "base_link", "drone"}
+# commands also accept odom as a world frame (sbc always did: the drift of odom is small at a command's scale)
+_COMMAND_WORLD_FRAMES = _WORLD_FRAMES | {"odom"}
 _GATE_FRAME_RE = re.compile(r"^(world|drone)/gate_(\d+)$")
+# mavros' setpoint_velocity plugin: the velocity is in the ENU local frame whatever header.frame_id
+# says (its mav_frame parameter, default LOCAL_NED, which mavros converts from ENU)
+_MAVROS_TOPIC_RE = re.compile(r"(^|/)setpoint_velocity/cmd_vel(_unstamped)?$")
+_TRAILING_INT_RE = re.compile(r"(\d+)$")
 
 
 def canonical_type(name: str) -> str:
@@ -109,14 +154,71 @@ def canonical_type(name: str) -> str:
 
 def command_frame(name: str, where: str) -> str:
     """``"world"`` or ``"body"`` for a ROS 2 frame name; ValueError (naming ``where``) otherwise."""
-    if name in _WORLD_FRAMES:
+    if name in _COMMAND_WORLD_FRAMES:
         return "world"
     if name in _BODY_FRAMES:
         return "body"
     raise ValueError(
         f"{where}: command frame {name!r} is neither a world frame "
-        f"({', '.join(sorted(_WORLD_FRAMES))}) nor a body frame ({', '.join(sorted(_BODY_FRAMES))})"
+        f"({', '.join(sorted(_COMMAND_WORLD_FRAMES))}) nor a body frame ({', '.join(sorted(_BODY_FRAMES))}); "
+        "give cmd_frame, or read the TF tree"
     )
+
+
+def gate_pose_frame(name: str, where: str) -> str:
+    """``"world"`` or ``"drone"`` for the ``header.frame_id`` of a standard gate pose; ValueError otherwise.
+
+    ``world`` / ``map``: the world frame; the drone's body frame (``base_link``, ``body``, ``drone``):
+    relative to the drone. Any other frame needs the TF tree.
+    """
+    if name in _WORLD_FRAMES:
+        return "world"
+    if name in _BODY_FRAMES:
+        return "drone"
+    raise ValueError(
+        f"{where}: frame_id {name!r} is neither a world frame ({', '.join(sorted(_WORLD_FRAMES))}) "
+        f"nor the drone's body frame ({', '.join(sorted(_BODY_FRAMES))}); give world_frame, or read the TF tree"
+    )
+
+
+def mavros_command_frame(topic: str) -> str | None:
+    """``"world"`` for mavros' velocity setpoint topics (``.../setpoint_velocity/cmd_vel`` and
+    ``cmd_vel_unstamped``: ENU, whatever their frame_id), None for other topics."""
+    return "world" if _MAVROS_TOPIC_RE.search(topic) else None
+
+
+def _glob_regex(pattern: str) -> re.Pattern:
+    # '*' matches within one path segment and is captured (the gate id is read from it); '?' one character
+    parts = []
+    for c in pattern:
+        parts.append("([^/]*)" if c == "*" else "[^/]" if c == "?" else re.escape(c))
+    return re.compile("^" + "".join(parts) + "$")
+
+
+def matches_gate_topic(patterns: Iterable[str], topic: str) -> str | None:
+    """The first of ``patterns`` (topics or globs: ``*`` within a path segment, ``?``) that
+    matches ``topic``, or None."""
+    for pattern in patterns:
+        if pattern == topic or _glob_regex(pattern).match(topic):
+            return pattern
+    return None
+
+
+def gate_topic_id(pattern: str, topic: str) -> int:
+    """The gate id a per-gate topic carries: the trailing integer of the path segment the
+    glob's first ``*`` matched (``/gates/*/pose``, ``/gates/gate_3/pose`` -> 3); for a topic given
+    without a glob, of its last segment that ends in one. ValueError naming the topic otherwise."""
+    match = _glob_regex(pattern).match(topic)
+    if match is not None and match.groups():
+        found = _TRAILING_INT_RE.search(match.group(1))
+        where = f"the part {match.group(1)!r} that {pattern!r} matches"
+    else:
+        segments = [seg for seg in topic.split("/") if _TRAILING_INT_RE.search(seg)]
+        found = _TRAILING_INT_RE.search(segments[-1]) if segments else None
+        where = "any path segment"
+    if found is None:
+        raise ValueError(f"topic {topic}: no gate id (a trailing integer) in {where}")
+    return int(found.group(1))
 
 
 def gate_frame(frame_id: str) -> tuple[str, int] | None:

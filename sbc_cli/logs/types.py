@@ -26,12 +26,21 @@ class LogWarning(UserWarning):
 
 
 class LogTopics(NamedTuple):
-    """Topics :func:`read_log` reads. ``gate`` or ``truth`` set to None is not read."""
+    """Topics :func:`read_log` reads. ``gate`` or ``truth`` set to None is not read.
+
+    ``gate`` may be several topics and globs (``"/gates/*/pose"``: ``*`` within one path segment,
+    the gate id being the trailing integer of what it matched). ``cmd_field``: a dotted path to
+    the command's 3-vector (``"twist.linear"``, ``"velocity"``) in messages of any type.
+    ``time_source``: ``"log"`` (MCAP log time) or ``"stamp"`` (the messages' own ``header.stamp``,
+    px4 ``timestamp``).
+    """
 
     pose: str = "/drone/pose"
     command: str = "/policy/cmd"
-    gate: str | None = "/perception/gate"
+    gate: str | tuple[str, ...] | None = "/perception/gate"
     truth: str | None = "/truth/gates"
+    cmd_field: str | None = None
+    time_source: str = "log"
 
 
 class OutputTopics(NamedTuple):
@@ -103,6 +112,8 @@ class FlightLog:
     skipped : dict, topic -> messages skipped (non-finite values or undecodable)
     metadata : dict, MCAP metadata records, name -> {key: value}
     warnings : tuple of str, what was not read and why
+    cmd_frame_id : str, the input command's ``header.frame_id`` (``""`` if unstamped)
+    cmd_type : str, the input command's type (``"geometry_msgs/msg/Twist"``, ``"sbc.VelocityCommand"``, ...)
     """
 
     path: Path
@@ -129,6 +140,8 @@ class FlightLog:
     skipped: dict[str, int] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
+    cmd_frame_id: str = ""
+    cmd_type: str = ""
 
     @property
     def has_truth(self) -> bool:
