@@ -731,7 +731,8 @@ class _LogReader:
             i = int(np.argmax(bad)) + 1
             raise LogError(
                 f"header stamps do not increase on {acc.topic}: message {i} (of those read) stamped "
-                f"{_fmt_ns(int(times[i]))} follows one stamped {_fmt_ns(int(times[i - 1]))}; read it with time_source 'log'",
+                f"{_fmt_ns(int(times[i]))} follows one stamped {_fmt_ns(int(times[i - 1]))}; "
+                "read it with time_source 'log'",
                 self.path,
             )
 
