@@ -783,7 +783,7 @@ def test_cli_no_fresh_pose(tmp_path, replay_map):
     [
         (["--max-age-s", "0"], "--max-age-s"),
         (["--body", "box:1"], "--body"),
-        (["--cmd-frame", "map"], "--cmd-frame"),
+        (["--cmd-frame", "camera_link"], "--cmd-frame"),
         (["--jobs", "0"], "--jobs"),
     ],
 )

@@ -24,6 +24,8 @@ __all__ = [
     "arrow_geometry",
     "arrows_template",
     "cdr_block",
+    "cdr_columns_block",
+    "fixed_command_block",
     "float_texts",
     "int_texts",
     "render_args",
@@ -195,8 +197,41 @@ def cdr_block(encode, build, secs, nsecs, v) -> tuple[np.ndarray, np.ndarray] | 
     is checked against ``encode`` on a third message; any doubt (a field pattern found
     twice, big-endian CDR) returns None, and the caller encodes each message instead.
     """
-    kinds = ("<i4", "<u4", "<f8", "<f8", "<f8")
-    probe = (0x13572468, 0x0ACE1357, 1234.5678901234567, -9876.543210987654, 3.3333333333333335e-7)
+    secs, nsecs = np.asarray(secs, np.int64), np.asarray(nsecs, np.int64)
+    if len(secs) and (secs.max() > 2**31 - 1 or secs.min() < -(2**31)):
+        return None  # the encoder says what is wrong
+    return cdr_columns_block(
+        encode, build, ("<i4", "<u4", "<f8", "<f8", "<f8"), [secs, nsecs, v[:, 0], v[:, 1], v[:, 2]]
+    )
+
+
+# per column kind: a probe value (distinctive bytes) and a check value
+_PROBES = {
+    "<i4": ((0x13572468, 7),),
+    "<u4": ((0x0ACE1357, 999_999_999),),
+    "<u8": ((0x0123456789ABCDEF, 1_700_000_000_123_456),),
+    "<f8": ((1234.5678901234567, 0.1), (-9876.543210987654, -2.5), (3.3333333333333335e-7, 1e300)),
+    "<f4": ((1234.5677, 0.1), (-9876.543, -2.5), (3.3333e-7, 1e30)),
+}
+
+
+def cdr_columns_block(encode, build, kinds, columns) -> tuple[np.ndarray, np.ndarray] | None:
+    """``[encode(build(*row)) for each row of columns]`` as one buffer and offsets, or None.
+
+    The message must be fixed-size apart from constant strings; ``kinds`` are the numpy
+    dtypes of the fields the columns fill (``"<f8"``, ``"<f4"``, ``"<u8"``, ...), in ``build``'s
+    argument order. As :func:`cdr_block`: probed, checked on a third message, None on any doubt.
+    """
+    seen: dict[str, int] = {}
+    probe, check = [], []
+    for kind in kinds:
+        pairs = _PROBES[kind]
+        i = seen.get(kind, 0)
+        if i >= len(pairs):
+            return None  # more columns of a kind than distinct probes
+        seen[kind] = i + 1
+        probe.append(pairs[i][0])
+        check.append(pairs[i][1])
     try:
         data = encode(build(*probe))
         if data[:2] != b"\x00\x01":  # CDR, little-endian
@@ -212,20 +247,53 @@ def cdr_block(encode, build, secs, nsecs, v) -> tuple[np.ndarray, np.ndarray] | 
         if any(a[1] > b[0] for a, b in zip(spans, spans[1:])):
             return None  # overlapping
 
-        def fill(columns) -> np.ndarray:
-            out = np.tile(np.frombuffer(data, np.uint8), (len(columns[0]), 1))
-            for at, kind, column in zip(offsets, kinds, columns, strict=True):
+        def fill(cols) -> np.ndarray:
+            out = np.tile(np.frombuffer(data, np.uint8), (len(cols[0]), 1))
+            for at, kind, column in zip(offsets, kinds, cols, strict=True):
                 size = np.dtype(kind).itemsize
                 out[:, at : at + size] = np.asarray(column).astype(kind).view(np.uint8).reshape(-1, size)
             return out
 
-        check = (7, 999_999_999, 0.1, -2.5, 1e300)
         if fill([[c] for c in check]).tobytes() != encode(build(*check)):
             return None
-        secs, nsecs = np.asarray(secs, np.int64), np.asarray(nsecs, np.int64)
-        if len(secs) and (secs.max() > 2**31 - 1 or secs.min() < -(2**31)):
-            return None  # the encoder says what is wrong
-        out = fill([secs, nsecs, v[:, 0], v[:, 1], v[:, 2]])
+        out = fill(columns)
         return out.reshape(-1), np.arange(len(out) + 1, dtype=np.int64) * out.shape[1]
     except Exception:  # noqa: BLE001 - whatever the encoder did: encode each message
         return None
+
+
+_NAN3 = [float("nan")] * 3
+
+
+def fixed_command_block(kind: str, encoder, times_ns: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(payloads, offsets) of k ``geometry_msgs/msg/Twist`` or px4 ``TrajectorySetpoint`` commands
+    (fixed-size messages): velocities v (k, 3) m/s, world (ENU) for px4 (written NED, ``timestamp``
+    the time in us, every other field NaN: PX4's "not controlled")."""
+    from ..frames import ned_from_enu_vectors
+    from .mcap_writer import payload_block
+
+    if kind == "geometry_msgs/msg/Twist":
+        kinds, columns = ("<f8",) * 3, [v[:, 0], v[:, 1], v[:, 2]]
+
+        def build(x, y, z):
+            return {"linear": {"x": x, "y": y, "z": z}, "angular": {"x": 0.0, "y": 0.0, "z": 0.0}}
+
+    else:
+        ned = ned_from_enu_vectors(v)
+        kinds, columns = ("<u8", "<f4", "<f4", "<f4"), [times_ns // 1000, ned[:, 0], ned[:, 1], ned[:, 2]]
+
+        def build(us, x, y, z):
+            return {
+                "timestamp": int(us),
+                "position": _NAN3,
+                "velocity": [x, y, z],
+                "acceleration": _NAN3,
+                "jerk": _NAN3,
+                "yaw": float("nan"),
+                "yawspeed": float("nan"),
+            }
+
+    block = cdr_columns_block(encoder, build, kinds, columns) if len(times_ns) > 8 else None
+    if block is None:  # few messages, or an odd layout
+        block = payload_block([encoder(build(*row)) for row in zip(*(np.asarray(c).tolist() for c in columns))])
+    return block

@@ -31,6 +31,7 @@ from .render import (
     arrow_geometry,
     arrows_template,
     cdr_block,
+    fixed_command_block,
     float_texts,
     int_texts,
     render_args,
@@ -39,6 +40,15 @@ from .render import (
 )
 from .schemas import BOUNDS_METADATA, ROS2_MSGDEFS, canonical_type, schema_bytes
 from .types import DEFAULT_OUTPUTS, DEFAULT_TOPICS, ChannelInfo, LogMessage, LogTopics, OutputTopics
+
+#: command types the writer writes (``like`` an input command channel of one of them)
+COMMAND_TYPES = (
+    "sbc.VelocityCommand",
+    "geometry_msgs/msg/TwistStamped",
+    "geometry_msgs/msg/Twist",
+    "nav_msgs/msg/Odometry",
+    "px4_msgs/msg/TrajectorySetpoint",
+)
 
 __all__ = ["LogWriter"]
 
@@ -414,40 +424,63 @@ class LogWriter:
             self.write_ros2(topic, "geometry_msgs/msg/PoseStamped", message, time_ns)
 
     def write_command(
-        self, time_ns: int, velocity_mps, frame: str, *, topic: str | None = None, like: ChannelInfo | None = None
+        self,
+        time_ns: int,
+        velocity_mps,
+        frame: str,
+        *,
+        topic: str | None = None,
+        like: ChannelInfo | None = None,
+        frame_id: str | None = None,
     ) -> None:
         """Write a velocity command (3,) m/s in ``frame`` ("world" or "body").
 
         ``like`` is the channel of an input command: the message is then written with the
         same encoding and type (and, for ROS 2, the same message definition text). The
         message is :meth:`write_commands`'s for one row, written as the other per-step
-        messages are (a block costs more to set up than one message takes).
+        messages are (a block costs more to set up than one message takes). ``frame_id``:
+        the frame name written (``header.frame_id``, an Odometry's ``child_frame_id``; default
+        ``frame``), e.g. the input's ``base_link``.
         """
         topic = topic or self.topics.command
         kind, type_name, msgdef = self._command_kind(frame, like)
+        if kind in ("geometry_msgs/msg/Twist", "px4_msgs/msg/TrajectorySetpoint"):  # the batch writer's messages
+            self.write_commands([time_ns], [velocity_mps], frame, topic=topic, like=like, frame_id=frame_id)
+            return
+        name = frame if frame_id is None else frame_id
         velocity = _vec(velocity_mps)
         if kind == "sbc.VelocityCommand":
             self.write_json(topic, kind, {"timestamp": _stamp(time_ns), "frame_id": frame, "linear": velocity}, time_ns)
         elif kind == "geometry_msgs/msg/TwistStamped":
             twist = {"linear": velocity, "angular": _vec((0, 0, 0))}
-            message = {"header": {"stamp": _ros_stamp(time_ns), "frame_id": frame}, "twist": twist}
+            message = {"header": {"stamp": _ros_stamp(time_ns), "frame_id": name}, "twist": twist}
             self.write_ros2(topic, type_name, message, time_ns, msgdef)
         else:  # nav_msgs/msg/Odometry
             pose = {"position": _vec((0, 0, 0)), "orientation": _quat((0, 0, 0, 1))}
-            self.write_ros2(topic, type_name, _odometry(time_ns, "world", frame, pose, velocity_mps), time_ns, msgdef)
+            self.write_ros2(topic, type_name, _odometry(time_ns, "world", name, pose, velocity_mps), time_ns, msgdef)
 
     def write_commands(
-        self, times_ns, velocities_mps, frame: str, *, topic: str | None = None, like: ChannelInfo | None = None
+        self,
+        times_ns,
+        velocities_mps,
+        frame: str,
+        *,
+        topic: str | None = None,
+        like: ChannelInfo | None = None,
+        frame_id: str | None = None,
     ) -> None:
         """Write k velocity commands at once: times (k,) ns, velocities (k, 3) m/s in ``frame``.
 
-        The same messages as :meth:`write_command` on each row, in that order; ``like`` as
-        there. The JSON payloads are rendered from a template, the ROS 2 ones with the
-        type's CDR encoder (built once).
+        The same messages as :meth:`write_command` on each row, in that order; ``like`` and
+        ``frame_id`` as there. The JSON payloads are rendered from a template, the ROS 2 ones
+        with the type's CDR encoder (built once). A ``Twist`` has no frame (nor stamp); a px4
+        ``TrajectorySetpoint`` is written in NED (world commands only), its ``timestamp`` the
+        time in microseconds, every other field NaN (PX4: not controlled).
         """
         self._require_open()
         topic = topic or self.topics.command
         kind, type_name, msgdef = self._command_kind(frame, like)
+        name = frame if frame_id is None else frame_id
         times, secs, nsecs = _stamps(times_ns)
         k = len(times)
         v = _rows(velocities_mps, k, 3, "velocities_mps")
@@ -460,11 +493,16 @@ class LogWriter:
             return
         encoder, channel_id = self._ros_channel(topic, type_name, msgdef)
         self._refuse_non_finite(topic, v)
+        if kind in ("geometry_msgs/msg/Twist", "px4_msgs/msg/TrajectorySetpoint"):
+            if kind != "geometry_msgs/msg/Twist" and frame != "world":
+                raise InputError(f"a px4_msgs TrajectorySetpoint is in the NED world frame, not {frame!r}")
+            self._add_payloads(channel_id, topic, times, *fixed_command_block(kind, encoder, times, v))
+            return
         if kind == "geometry_msgs/msg/TwistStamped":
 
             def build(s, ns, x, y, z):
                 return {
-                    "header": {"stamp": {"sec": s, "nanosec": ns}, "frame_id": frame},
+                    "header": {"stamp": {"sec": s, "nanosec": ns}, "frame_id": name},
                     "twist": {"linear": {"x": x, "y": y, "z": z}, "angular": {"x": 0.0, "y": 0.0, "z": 0.0}},
                 }
 
@@ -472,7 +510,7 @@ class LogWriter:
             pose = {"position": _vec((0, 0, 0)), "orientation": _quat((0, 0, 0, 1))}
 
             def build(s, ns, x, y, z):
-                return _odometry(s * _NS + ns, "world", frame, pose, (x, y, z))
+                return _odometry(s * _NS + ns, "world", name, pose, (x, y, z))
 
         block = cdr_block(encoder, build, secs, nsecs, v) if k > 8 else None
         if block is None:  # few messages (probing costs three encodings), or an odd layout
@@ -489,21 +527,37 @@ class LogWriter:
         else:
             kind = "sbc.VelocityCommand" if self.encoding == "json" else "geometry_msgs/msg/TwistStamped"
         msgdef = like.schema_data.decode() if like is not None and like.schema_encoding == "ros2msg" else None
-        if kind not in ("sbc.VelocityCommand", "geometry_msgs/msg/TwistStamped", "nav_msgs/msg/Odometry"):
+        if kind not in COMMAND_TYPES:
             raise LogError(f"cannot write a command like schema {kind!r}", self.path)
         return kind, (like.schema_name if like else kind), msgdef
 
     def write_safe_command(
-        self, time_ns: int, velocity_mps, frame: str, *, like: ChannelInfo | None = None, topic: str | None = None
+        self,
+        time_ns: int,
+        velocity_mps,
+        frame: str,
+        *,
+        like: ChannelInfo | None = None,
+        topic: str | None = None,
+        frame_id: str | None = None,
     ) -> None:
-        """Write the filter's safe command, same type as the input command ``like``."""
-        self.write_command(time_ns, velocity_mps, frame, topic=topic or self.outputs.safe_command, like=like)
+        """Write the filter's safe command, same type (and ``frame_id``) as the input command ``like``."""
+        topic = topic or self.outputs.safe_command
+        self.write_command(time_ns, velocity_mps, frame, topic=topic, like=like, frame_id=frame_id)
 
     def write_safe_commands(
-        self, times_ns, velocities_mps, frame: str, *, like: ChannelInfo | None = None, topic: str | None = None
+        self,
+        times_ns,
+        velocities_mps,
+        frame: str,
+        *,
+        like: ChannelInfo | None = None,
+        topic: str | None = None,
+        frame_id: str | None = None,
     ) -> None:
         """:meth:`write_safe_command` for k commands: times (k,) ns, velocities (k, 3) m/s."""
-        self.write_commands(times_ns, velocities_mps, frame, topic=topic or self.outputs.safe_command, like=like)
+        topic = topic or self.outputs.safe_command
+        self.write_commands(times_ns, velocities_mps, frame, topic=topic, like=like, frame_id=frame_id)
 
     def write_gate_estimate(
         self,

@@ -9,7 +9,7 @@ import numpy as np
 
 from .align import Aligned, rotate_rows
 
-__all__ = ["open_output", "write_results"]
+__all__ = ["open_output", "safe_command_like", "write_results"]
 
 _BLOCK = 1 << 16  # steps rendered at once
 
@@ -54,13 +54,31 @@ def open_output(out, log_path, encoding: str, metadata: dict, force: bool):
             job.result()  # a copy error is not lost when the caller did not wait
 
 
-def write_results(w, cmd_frame: str, like, al: Aligned, r, d_min: np.ndarray, h_min: np.ndarray) -> None:
+def safe_command_like(flight) -> tuple:
+    """(channel, frame_id) the safe commands are written like: the input command's type and
+    ``header.frame_id`` (a Twist stays a Twist, ``base_link`` stays ``base_link``, a px4
+    TrajectorySetpoint stays one, in NED). A command read from another type's field
+    (cmd_field) is written as the log's own command type (``sbc.VelocityCommand`` in JSON,
+    ``TwistStamped`` in ROS 2) with the input's frame_id, or ``world`` / ``body``: (None, frame_id)."""
+    from ..logs.writer import COMMAND_TYPES
+
+    frame_id = flight.cmd_frame_id or None
+    like = flight.command_channel if flight.cmd_type in COMMAND_TYPES or not flight.cmd_type else None
+    if like is not None and like.message_encoding != "cdr":
+        frame_id = None  # sbc.VelocityCommand: frame_id is 'world' or 'body'
+    return like, frame_id
+
+
+def write_results(
+    w, cmd_frame: str, like, al: Aligned, r, d_min: np.ndarray, h_min: np.ndarray, *, frame_id: str | None = None
+) -> None:
     """Safe commands, diagnostics and arrows into the open LogWriter ``w``, topic by topic in blocks of steps.
 
     ``r`` holds the per-step filter results (``u`` (k, 3) world, ``margin``, ``modified``,
     ``feasible``, ``status``), ``d_min`` and ``h_min`` (k,) the per-step minima over the gates
     in view (NaN: none). The safe command is written in ``cmd_frame`` with the message type
-    of the input command channel ``like``.
+    of the input command channel ``like`` and its ``frame_id`` (see :func:`safe_command_like`); in
+    the body frame it is rotated back with the drone orientation the step was filtered with.
     """
     from ..filter.barrier import FilterStatus
 
@@ -74,7 +92,7 @@ def write_results(w, cmd_frame: str, like, al: Aligned, r, d_min: np.ndarray, h_
     k = len(al.time_ns)
     blocks = [slice(a, min(a + _BLOCK, k)) for a in range(0, k, _BLOCK)]
     for b in blocks:
-        w.write_safe_commands(al.time_ns[b], u_out(b), cmd_frame, like=like)
+        w.write_safe_commands(al.time_ns[b], u_out(b), cmd_frame, like=like, frame_id=frame_id)
     status = np.array([names.get(i, str(i)) for i in range(-128, 128)], dtype=str)
     for b in blocks:
         w.write_diagnostics_batch(

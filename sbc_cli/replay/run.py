@@ -10,7 +10,6 @@ the true gate poses (:mod:`.truth`) and a figure (:mod:`.plot`).
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import warnings
 from dataclasses import asdict, dataclass
@@ -23,7 +22,7 @@ from .align import Aligned, active_poses, align
 from .report import ReplayReport, summarize
 from .truth import BodyShape, truth_clearance
 
-__all__ = ["GateStats", "FilteredSteps", "filter_aligned", "replay_log", "replay_many"]
+__all__ = ["GateStats", "FilteredSteps", "check_cmd_frame", "filter_aligned", "replay_log", "replay_many"]
 
 
 @dataclass(frozen=True)
@@ -118,6 +117,21 @@ def _closed_loop(filt, al: Aligned) -> np.ndarray:
     return x
 
 
+def check_cmd_frame(cmd_frame: str | None) -> str | None:
+    """``"world"`` or ``"body"`` (or None) for a command frame given as that or as a frame name
+    (``map``, ``base_link``, ...); InputError for a frame that needs the TF tree."""
+    if cmd_frame is None or cmd_frame in ("world", "body"):
+        return cmd_frame
+    from ..logs.schemas import command_frame
+
+    try:
+        return command_frame(cmd_frame, "cmd_frame")
+    except ValueError as exc:
+        raise InputError(
+            f"{exc} (cmd_frame must be world, body or a known frame name)", parameter="cmd_frame"
+        ) from None
+
+
 def replay_log(
     log_path,
     map_path,
@@ -153,7 +167,8 @@ def replay_log(
     force : bool
         Overwrite existing outputs.
     cmd_frame : {"world", "body"}, optional
-        Override the frame of the logged commands.
+        The frame of the logged commands, over what their messages say (an unstamped
+        ``Twist`` is in the body frame unless this says otherwise).
     progress : callable, optional
         ``progress(done, total)`` is called as the output log is written (steps).
     """
@@ -161,22 +176,19 @@ def replay_log(
     from ..filter.barrier import FilterConfig, SafetyFilter
     from ..logs import DEFAULT_TOPICS, LogWarning, read_log
     from ..maps.sample import DistanceMap
-    from .output import open_output, write_results
+    from .output import open_output, safe_command_like, write_results
     from .plot import plot_replay
 
     for p in (out, report_path, plot_path):
         if p is not None:
             check_writable(p, force)
-    if cmd_frame not in (None, "world", "body"):
-        raise InputError(f"cmd_frame must be 'world' or 'body', got {cmd_frame!r}", parameter="cmd_frame")
+    cmd_frame = check_cmd_frame(cmd_frame)
     config = config or FilterConfig()
     topics = topics or DEFAULT_TOPICS
     dmap = DistanceMap.load(map_path)
-    flight = read_log(log_path, topics)
+    flight = read_log(log_path, topics, cmd_frame=cmd_frame)
     for problem in flight.warnings:
         warnings.warn(f"{log_path}: {problem}", LogWarning, stacklevel=2)
-    if cmd_frame is not None:
-        flight = dataclasses.replace(flight, cmd_frame=cmd_frame)
     # the output's copy of the input runs in a thread while the filter works
     opened = (
         open_output(out, log_path, flight.encoding, flight.metadata, force)
@@ -187,7 +199,8 @@ def replay_log(
         al = align(flight, max_age_s)
         t_s = (al.time_ns - flight.start_time_ns) / 1e9
         truth = truth_clearance(flight, body) if body is not None else {}
-        cmd_frame, like, skipped, problems = flight.cmd_frame, flight.command_channel, flight.skipped, flight.warnings
+        cmd_frame, skipped, problems = flight.cmd_frame, flight.skipped, flight.warnings
+        like, frame_id = safe_command_like(flight)
         # past alignment the per-message arrays are not needed: the filter reuses their memory
         del flight
         filt = SafetyFilter(dmap, config)
@@ -205,7 +218,9 @@ def replay_log(
             k = len(al.time_ns)
             if progress is not None:
                 progress(0, k)
-            write_results(copied(), cmd_frame, like, al, filtered.result, filtered.d_min, filtered.h_min)
+            write_results(
+                copied(), cmd_frame, like, al, filtered.result, filtered.d_min, filtered.h_min, frame_id=frame_id
+            )
             if progress is not None:
                 progress(k, k)
             rep.output = str(out)
