@@ -512,12 +512,35 @@ def replay_cmd(
         Path | None,
         typer.Option("--out-dir", help="With several logs: write <name>-safe.mcap and <name>-report.json here."),
     ] = None,
-    pose_topic: Annotated[str, typer.Option("--pose-topic")] = "/drone/pose",
-    cmd_topic: Annotated[str, typer.Option("--cmd-topic")] = "/policy/cmd",
-    gate_topic: Annotated[str, typer.Option("--gate-topic")] = "/perception/gate",
-    truth_topic: Annotated[str, typer.Option("--truth-topic")] = "/truth/gates",
+    # -- message types (one value each unless said: given twice is an error, not the last one kept)
+    pose_topic: Annotated[
+        list[str] | None, typer.Option("--pose-topic", help="Drone pose topic. [default: /drone/pose]")
+    ] = None,
+    cmd_topic: Annotated[
+        list[str] | None, typer.Option("--cmd-topic", help="Velocity command topic. [default: /policy/cmd]")
+    ] = None,
+    gate_topic: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--gate-topic",
+            help="Gate pose topic; repeatable, globs ('/gates/*/pose': the id is the trailing integer of "
+            "what * matched). [default: /perception/gate]",
+        ),
+    ] = None,
+    truth_topic: Annotated[
+        list[str] | None, typer.Option("--truth-topic", help="True gate poses. [default: /truth/gates]")
+    ] = None,
     cmd_frame: Annotated[
-        str | None, typer.Option("--cmd-frame", help="Override the command frame: world or body.")
+        list[str] | None,
+        typer.Option("--cmd-frame", help="Command frame over the messages': world, body or a frame name."),
+    ] = None,
+    cmd_field: Annotated[
+        list[str] | None,
+        typer.Option("--cmd-field", help="Dotted path of the command's 3-vector in any message type, e.g. velocity."),
+    ] = None,
+    time_source: Annotated[
+        list[str] | None,
+        typer.Option("--time", help="Message times: log (MCAP log time) or stamp (header.stamp). [default: log]"),
     ] = None,
     max_age_s: Annotated[float, typer.Option("--max-age-s", help="Staleness limit of poses and estimates (s).")] = 0.25,
     body: Annotated[
@@ -544,11 +567,25 @@ def replay_cmd(
 
     guards.check("--max-age-s", max_age_s)
     guards.check("--jobs", jobs)
+    pose_topic = _one("--pose-topic", pose_topic, "/drone/pose")
+    cmd_topic = _one("--cmd-topic", cmd_topic, "/policy/cmd")
+    truth_topic = _one("--truth-topic", truth_topic, "/truth/gates")
+    cmd_frame = _one("--cmd-frame", cmd_frame, None)
+    cmd_field = _one("--cmd-field", cmd_field, None)
+    time_source = _one("--time", time_source, "log")
+    gates = tuple(t for t in (gate_topic or ["/perception/gate"]) if t)
     shape = parse_body(body) if body else None
     guards.check_all("--body", shape.size_m if shape else None)
     config = filter_config(gamma, radius_m, alpha_mps, noise_box_mps, noise_ball_mps)
     _check_replay_outputs(logs, map_path, out, report, plot, out_dir, dask)
-    topics = LogTopics(pose=pose_topic, command=cmd_topic, gate=gate_topic or None, truth=truth_topic or None)
+    topics = LogTopics(
+        pose=pose_topic,
+        command=cmd_topic,
+        gate=(gates[0] if len(gates) == 1 else gates) or None,
+        truth=truth_topic or None,
+        cmd_field=cmd_field,
+        time_source=time_source,
+    )
     disable = as_json or not err_console.is_terminal
     with render.progress_bar("replaying", err_console, disable=disable, counts=True) as bar:
         task = bar.add_task("replay", total=None)
@@ -559,6 +596,15 @@ def replay_cmd(
             progress=_progress(bar, task),
         )  # fmt: skip
     render.show_replay(reports, console, as_json)
+
+
+def _one(flag: str, values: list[str] | None, default):
+    """The one value of an option that takes one (typer would keep the last one silently)."""
+    if not values:
+        return default
+    if len(values) > 1:
+        raise InputError(f"{flag} was given {len(values)} times ({', '.join(map(repr, values))}); it takes one value")
+    return values[0]
 
 
 def _check_replay_outputs(logs, map_path, out, report, plot, out_dir, dask) -> None:

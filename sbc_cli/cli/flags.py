@@ -97,6 +97,9 @@ PARAMETER_FLAGS: dict[str, dict[str, str]] = {
         "plot_path": "--plot",
         "out_dir": "--out-dir",
         "cmd_frame": "--cmd-frame",
+        # message types and times (s5-msgs)
+        "cmd_field": "--cmd-field",
+        "time_source": "--time",
         "max_age_s": "--max-age-s",
         "body": "--body",
         "closed_loop": "--closed-loop",

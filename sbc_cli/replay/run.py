@@ -126,9 +126,11 @@ def check_cmd_frame(cmd_frame: str | None) -> str | None:
 
     try:
         return command_frame(cmd_frame, "cmd_frame")
-    except ValueError as exc:
+    except ValueError:
         raise InputError(
-            f"{exc} (cmd_frame must be world, body or a known frame name)", parameter="cmd_frame"
+            f"cmd_frame {cmd_frame!r} is not world, body or a frame name known to be one of them "
+            "(map, odom, base_link, ...); other frames need the TF tree",
+            parameter="cmd_frame",
         ) from None
 
 
