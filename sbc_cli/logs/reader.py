@@ -315,8 +315,11 @@ class _LogReader:
         self.cmd_frame = cmd_frame
         try:
             self.cmd_field = field_path(topics.cmd_field) if topics.cmd_field else None
-        except ValueError as exc:
-            raise InputError(str(exc), parameter="cmd_field") from None
+        except ValueError:
+            raise InputError(
+                f"cmd_field {topics.cmd_field!r} is not a dotted path (names and indexes, e.g. twist.linear)",
+                parameter="cmd_field",
+            ) from None
         self.gate_patterns = _gate_patterns(topics.gate)
         self.cmd_frame_id: str | None = None
         self.scan = Scan(path, fast=fast)
