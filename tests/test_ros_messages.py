@@ -452,13 +452,14 @@ _frames = st.sampled_from(
 
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
-    rows=st.lists(st.tuples(st.tuples(_special, _special, _special), _frames), min_size=1, max_size=12),
+    rows=st.lists(st.tuples(_special, _special, _special), min_size=1, max_size=12),
+    frame=_frames,
 )
-def test_compiled_equals_reference(tmp_path_factory, rows):
+def test_compiled_equals_reference(tmp_path_factory, rows, frame):
     """Twist, TwistStamped, Odometry commands and per-topic PoseStamped gates, both readers."""
     d = tmp_path_factory.mktemp("cmp")
     msgs = []
-    for i, ((x, y, z), frame) in enumerate(rows):
+    for i, (x, y, z) in enumerate(rows):
         t = TIMES[0] + i * DT
         stamp = {"sec": t // 10**9, "nanosec": t % 10**9}
         v = {"x": x, "y": y, "z": z}
