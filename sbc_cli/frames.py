@@ -306,5 +306,6 @@ def quaternion_wxyz_enu_flu_from_ned_frd(q_ned_frd_wxyz) -> np.ndarray:
     with w >= 0 (q and -q are the same rotation).
     """
     q = np.asarray(q_ned_frd_wxyz, dtype=float)
-    out = concatenate_quaternions(concatenate_quaternions(_Q_ENU_FROM_NED, q), _Q_FRD_FROM_FLU)
+    with np.errstate(invalid="ignore", over="ignore"):  # NaN / inf in untrusted input: skipped by the caller
+        out = concatenate_quaternions(concatenate_quaternions(_Q_ENU_FROM_NED, q), _Q_FRD_FROM_FLU)
     return np.where(out[..., :1] < 0, -out, out)

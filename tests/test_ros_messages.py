@@ -532,3 +532,49 @@ def test_compiled_equals_reference(tmp_path_factory, rows, frame):
                 b.skipped,
                 b.cmd_frame_id,
             )
+
+
+_f32 = st.one_of(
+    st.floats(width=32, allow_nan=True, allow_infinity=True),
+    st.sampled_from([0.0, -0.0, 1.0, math.nan, 3.4e38]),
+)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    rows=st.lists(
+        st.tuples(
+            st.tuples(_f32, _f32, _f32),
+            st.tuples(_f32, _f32, _f32, _f32),
+            st.sampled_from([0, 1, 2, 3, 255]),
+            st.sampled_from([0, 1, 10**12, 9223372036854775, 9223372036854776, 2**64 - 1]),
+        ),
+        min_size=1,
+        max_size=10,
+    ),
+    stamped=st.booleans(),
+)
+def test_px4_compiled_equals_reference(tmp_path_factory, rows, stamped):
+    """VehicleOdometry poses and TrajectorySetpoint commands (NED -> ENU), both readers, log time or stamps."""
+    d = tmp_path_factory.mktemp("px4cmp")
+    msgs = []
+    for i, (v, q, pose_frame, us) in enumerate(rows):
+        t = TIMES[0] + i * DT
+        us = min(us + i, 2**64 - 1)
+        msgs.append(("/odo", t, "vehicle_odometry", us, pose_frame, v, q))
+        msgs.append(("/sp", t, "trajectory_setpoint", us, v))
+    log = write_rosbag_messages(d / "bag", msgs)
+    topics = LogTopics(pose="/odo", command="/sp", gate=None, truth=None, time_source="stamp" if stamped else "log")
+    results = []
+    for fast in (True, False):
+        try:
+            results.append(read_log(log, topics, fast=fast))
+        except LogError as exc:
+            results.append(str(exc))
+    a, b = results
+    if isinstance(a, str) or isinstance(b, str):
+        assert a == b
+        return
+    for name in ("cmd_time_ns", "cmd_velocity_mps", "pose_time_ns", "pose_position_m", "pose_quat_xyzw"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert a.skipped == b.skipped and a.warnings == b.warnings

@@ -43,7 +43,15 @@ import numpy as np
 from ..jit import njit
 from ._bytes_kernels import intern_spans
 
-__all__ = ["distinct_strings", "odometry", "pose_stamped", "twist", "twist_stamped"]
+__all__ = [
+    "distinct_strings",
+    "odometry",
+    "pose_stamped",
+    "trajectory_setpoint",
+    "twist",
+    "twist_stamped",
+    "vehicle_odometry",
+]
 
 
 # --------------------------------------------------------------------------- primitives
@@ -289,6 +297,99 @@ def odometry(buf, starts, ends, sec_signed=True):
         stamp[i, 1] = nsec
         ok[i] = True
     return pbits.view(np.float64), tbits.view(np.float64), frame, child, stamp, ok
+
+
+@njit(cache=True, inline="always")
+def _us_int(buf, p, le):
+    """A uint64 time in microseconds at ``p`` as int64, or -1 if in nanoseconds it would not fit in int64."""
+    v = _u64(buf, p, le)
+    if v > np.uint64(9223372036854775):  # (2**63 - 1) // 1000
+        return np.int64(-1)
+    return np.int64(v)
+
+
+@njit(cache=True, inline="always")
+def _floats32(buf, p, le, bits, i, col, count):
+    """Copy ``count`` float32 bit patterns starting at absolute position ``p`` into ``bits[i, col:]`` (uint32)."""
+    for k in range(count):
+        bits[i, col + k] = np.uint32(_u32(buf, p + 4 * k, le))
+
+
+@njit(cache=True, nogil=True)
+def trajectory_setpoint(buf, starts, ends):
+    """Decode px4_msgs/msg/TrajectorySetpoint payloads (fixed size: 64 bytes after the encapsulation).
+
+    Parameters
+    ----------
+    buf : (B,) uint8
+    starts, ends : (n,) int64
+
+    Returns
+    -------
+    velocity : (n, 3) float64
+        ``velocity`` (NED), the float32 values exactly.
+    timestamp : (n,) int64
+        ``timestamp`` (us).
+    ok : (n,) bool
+        Also False for a timestamp past int64 in nanoseconds (left to the reference).
+    """
+    n = starts.shape[0]
+    bits = np.zeros((n, 3), np.uint32)
+    stamp = np.zeros(n, np.int64)
+    ok = np.zeros(n, np.bool_)
+    for i in range(n):
+        s = starts[i]
+        le = _endian(buf, s, ends[i])
+        if le < 0 or ends[i] - (s + 4) < 64:
+            continue
+        t = _us_int(buf, s + 4, le == 1)
+        if t < 0:
+            continue
+        _floats32(buf, s + 4 + 20, le == 1, bits, i, 0, 3)
+        stamp[i] = t
+        ok[i] = True
+    return bits.view(np.float32).astype(np.float64), stamp, ok
+
+
+@njit(cache=True, nogil=True)
+def vehicle_odometry(buf, starts, ends):
+    """Decode px4_msgs/msg/VehicleOdometry payloads (fixed size: 114 bytes after the encapsulation).
+
+    Parameters
+    ----------
+    buf : (B,) uint8
+    starts, ends : (n,) int64
+
+    Returns
+    -------
+    position : (n, 3) float64
+        ``position`` (in ``pose_frame``), the float32 values exactly.
+    q : (n, 4) float64
+        ``q`` (w, x, y, z), FRD body -> ``pose_frame``.
+    pose_frame : (n,) int64
+    timestamp : (n,) int64
+        ``timestamp`` (us).
+    ok : (n,) bool
+    """
+    n = starts.shape[0]
+    bits = np.zeros((n, 7), np.uint32)
+    frame = np.zeros(n, np.int64)
+    stamp = np.zeros(n, np.int64)
+    ok = np.zeros(n, np.bool_)
+    for i in range(n):
+        s = starts[i]
+        le = _endian(buf, s, ends[i])
+        if le < 0 or ends[i] - (s + 4) < 114:
+            continue
+        t = _us_int(buf, s + 4, le == 1)
+        if t < 0:
+            continue
+        _floats32(buf, s + 4 + 20, le == 1, bits, i, 0, 7)  # position (3) then q (4)
+        frame[i] = np.int64(buf[s + 4 + 16])
+        stamp[i] = t
+        ok[i] = True
+    values = bits.view(np.float32).astype(np.float64)
+    return values[:, :3].copy(), values[:, 3:].copy(), frame, stamp, ok
 
 
 # --------------------------------------------------------------------------- strings

@@ -21,6 +21,7 @@ from functools import cache
 import numpy as np
 import orjson
 
+from ..frames import enu_from_ned_vectors, quaternion_wxyz_enu_flu_from_ned_frd, quaternion_xyzw_from_wxyz
 from ._ros2compat import flat_layout
 from .schemas import ROS2_MSGDEFS, command_frame, gate_frame, gate_pose_frame
 
@@ -30,6 +31,8 @@ _CDR_KINDS = (
     "geometry_msgs/msg/TwistStamped",
     "geometry_msgs/msg/Twist",
     "nav_msgs/msg/Odometry",
+    "px4_msgs/msg/TrajectorySetpoint",
+    "px4_msgs/msg/VehicleOdometry",
 )
 
 __all__ = [
@@ -318,6 +321,17 @@ def cdr_rows(kind: str, role: str, buf, starts, ends, frame: str | None = None, 
 
     n = len(starts)
     frames = ("world", "body")
+    if kind == "px4_msgs/msg/VehicleOdometry":  # NED / FRD -> ENU / FLU, as rows.pose_row
+        position, q, pose_frame, _, ok = in_two_threads(C.vehicle_odometry, buf, starts, ends)
+        pose = np.empty((n, 7))
+        pose[:, :3] = enu_from_ned_vectors(position)
+        pose[:, 3:] = quaternion_xyzw_from_wxyz(quaternion_wxyz_enu_flu_from_ned_frd(q))
+        return pose, None, ok & ((pose_frame == 1) | (pose_frame == 2))  # others: the reference says why
+    if kind == "px4_msgs/msg/TrajectorySetpoint":
+        velocity, _, ok = in_two_threads(C.trajectory_setpoint, buf, starts, ends)
+        if frame not in (None, "world"):
+            ok = np.zeros(n, bool)  # the reference refuses it
+        return enu_from_ned_vectors(velocity), (frames, np.zeros(n, np.int64)), ok
     if kind == "nav_msgs/msg/Odometry":
         pose, twist, parent_span, child, _, ok = in_two_threads(C.odometry, buf, starts, ends)
         if role == "pose":
@@ -367,6 +381,10 @@ def cdr_stamps(kind: str, buf, starts, ends) -> np.ndarray | None:
     kernel refuses the message), None for a type without a header (``Twist``)."""
     from . import _cdr_kernels as C
 
+    if kind in ("px4_msgs/msg/TrajectorySetpoint", "px4_msgs/msg/VehicleOdometry"):
+        kernel = C.trajectory_setpoint if kind == "px4_msgs/msg/TrajectorySetpoint" else C.vehicle_odometry
+        *_, stamp, ok = in_two_threads(kernel, buf, starts, ends)
+        return np.where(ok, stamp * 1000, 0)  # us (the kernels refuse a stamp past int64 ns)
     kernel = {
         "nav_msgs/msg/Odometry": C.odometry,
         "geometry_msgs/msg/TwistStamped": C.twist_stamped,

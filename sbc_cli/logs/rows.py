@@ -259,7 +259,10 @@ def stamp_ns(schema: str, p) -> int | None:
     """The message's own time in ns: ``header.stamp``, a px4 ``timestamp`` (us), a JSON
     ``timestamp`` {sec, nsec}; None for a type without one (``Twist``)."""
     if schema.startswith("px4_msgs/"):
-        return int(p.timestamp) * 1000
+        ns = int(p.timestamp) * 1000
+        if ns >= 1 << 63:
+            raise ValueError(f"timestamp {int(p.timestamp)} us is out of range")
+        return ns
     if isinstance(p, Mapping):
         stamp = p.get("timestamp")
         if not isinstance(stamp, Mapping):
