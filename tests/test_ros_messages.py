@@ -327,6 +327,16 @@ def _ros_cmd_field_log(tmp_path, frame="base_link"):
         }
 
     msgs = [("/pose", t, "geometry_msgs/msg/PoseStamped", pose(t)) for t in TIMES]
+    gate = {"position": dict(zip("xyz", GATE)), "orientation": dict(zip("xyzw", IDENTITY))}
+    msgs += [
+        (
+            "/gates/gate_0/pose",
+            t,
+            "geometry_msgs/msg/PoseStamped",
+            {"header": {"stamp": stamp(t), "frame_id": "world"}, "pose": gate},
+        )
+        for t in TIMES
+    ]
     for t, u in zip(TIMES, world_commands()):
         v = dict(zip("xyz", (R90.T @ u).tolist()))
         msgs.append(
@@ -366,8 +376,10 @@ def _json_cmd_field_log(tmp_path, command):
         w.start()
         pose_schema = w.register_schema("foxglove.PoseInFrame", "jsonschema", schema_bytes("foxglove.PoseInFrame"))
         cmd_schema = w.register_schema("my.Command", "jsonschema", b'{"type": "object"}')
+        gate_schema = w.register_schema("sbc.GateEstimate", "jsonschema", schema_bytes("sbc.GateEstimate"))
         pose_ch = w.register_channel("/pose", "json", pose_schema)
         cmd_ch = w.register_channel("/cmd", "json", cmd_schema)
+        gate_ch = w.register_channel("/gate", "json", gate_schema)
         for i, (t, u) in enumerate(zip(TIMES, world_commands())):
             stamp = {"sec": t // 10**9, "nsec": t % 10**9}
             pose = {"position": dict(zip("xyz", X)), "orientation": dict(zip("xyzw", IDENTITY))}
@@ -375,6 +387,10 @@ def _json_cmd_field_log(tmp_path, command):
                 pose_ch, t, json.dumps({"timestamp": stamp, "frame_id": "world", "pose": pose}).encode(), t, i
             )
             w.add_message(cmd_ch, t, json.dumps(command(stamp, u)).encode(), t, i)
+            gate = {"position": dict(zip("xyz", GATE)), "orientation": dict(zip("xyzw", IDENTITY))}
+            bounds = {"translation_m": [0.0, 0.0, 0.0], "yaw_deg": 0.0}
+            payload = {"timestamp": stamp, "gate_id": 0, "frame_id": "world", "pose": gate, "error_bounds": bounds}
+            w.add_message(gate_ch, t, json.dumps(payload).encode(), t, i)
         w.finish()
     return path
 
@@ -578,3 +594,34 @@ def test_px4_compiled_equals_reference(tmp_path_factory, rows, stamped):
     for name in ("cmd_time_ns", "cmd_velocity_mps", "pose_time_ns", "pose_position_m", "pose_quat_xyzw"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     assert a.skipped == b.skipped and a.warnings == b.warnings
+
+
+def test_cmd_field_output_types(tmp_path, gate_map, dmap):
+    """A command read with cmd_field is written as the log's own command type: TwistStamped with the
+    input's frame_id (ROS 2), sbc.VelocityCommand in world / body (JSON)."""
+    log = _ros_cmd_field_log(tmp_path)
+    out = tmp_path / "out.mcap"
+    topics = LogTopics(pose="/pose", command="/setpoint", gate="/gates/*/pose", truth=None, cmd_field="velocity")
+    rep = replay_log(log, gate_map, out=out, topics=topics)
+    assert rep.modified_steps == N // 4
+    safe = read_decoded(out, "/sbc/safe_cmd")
+    assert {s for s, _, _ in safe} == {"geometry_msgs/msg/TwistStamped"}
+    assert {m.header.frame_id for _, _, m in safe} == {"base_link"}
+    got = np.array([[m.twist.linear.x, m.twist.linear.y, m.twist.linear.z] for _, _, m in safe])
+    np.testing.assert_allclose(got, [R90.T @ expected_safe(dmap, X, u) for u in world_commands()], atol=1e-9)
+
+    log = _json_cmd_field_log(tmp_path, lambda s, u: {"frame_id": "map", "setpoint": {"velocity": list(u)}})
+    out = tmp_path / "out-json.mcap"
+    res = CliRunner().invoke(
+        app,
+        ["replay", str(log), "--map", str(gate_map), "--pose-topic", "/pose", "--cmd-topic", "/cmd",
+         "--cmd-field", "setpoint.velocity", "--gate-topic", "/gate", "--truth-topic", "", "-o", str(out)],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    from mcap.reader import make_reader
+
+    with open(out, "rb") as f:
+        safe = [(s.name, json.loads(m.data)) for s, ch, m in make_reader(f).iter_messages(topics=["/sbc/safe_cmd"])]
+    assert {name for name, _ in safe} == {"sbc.VelocityCommand"} and {p["frame_id"] for _, p in safe} == {"world"}
+    got = [[p["linear"][k] for k in "xyz"] for _, p in safe]
+    np.testing.assert_allclose(got, [expected_safe(dmap, X, u) for u in world_commands()], atol=1e-9)

@@ -62,10 +62,9 @@ def safe_command_like(flight) -> tuple:
     ``TwistStamped`` in ROS 2) with the input's frame_id, or ``world`` / ``body``: (None, frame_id)."""
     from ..logs.writer import COMMAND_TYPES
 
-    frame_id = flight.cmd_frame_id or None
     like = flight.command_channel if flight.cmd_type in COMMAND_TYPES or not flight.cmd_type else None
-    if like is not None and like.message_encoding != "cdr":
-        frame_id = None  # sbc.VelocityCommand: frame_id is 'world' or 'body'
+    # sbc.VelocityCommand (JSON) names its frame 'world' or 'body'
+    frame_id = (flight.cmd_frame_id or None) if flight.encoding == "ros2" else None
     return like, frame_id
 
 
