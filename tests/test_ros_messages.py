@@ -9,6 +9,7 @@ side bar, commands cycling through "into the bar" (modified), two tangent ones a
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 
@@ -625,3 +626,29 @@ def test_cmd_field_output_types(tmp_path, gate_map, dmap):
     assert {name for name, _ in safe} == {"sbc.VelocityCommand"} and {p["frame_id"] for _, p in safe} == {"world"}
     got = [[p["linear"][k] for k in "xyz"] for _, p in safe]
     np.testing.assert_allclose(got, [expected_safe(dmap, X, u) for u in world_commands()], atol=1e-9)
+
+
+@pytest.mark.parametrize("type_name", ["geometry_msgs/msg/Twist", "px4_msgs/msg/TrajectorySetpoint"])
+@pytest.mark.parametrize("k", [3, 40])  # per message, and the probed block (k > 8)
+def test_fixed_size_command_writer(tmp_path, type_name, k):
+    """write_commands like a Twist / TrajectorySetpoint channel, read back by mcap_ros2's decoder."""
+    from sbc_cli.logs import ChannelInfo, LogWriter
+
+    like = ChannelInfo(0, "/cmd", "cdr", type_name, "ros2msg", ROS2_MSGDEFS[type_name].encode(), {})
+    rng = np.random.default_rng(k)
+    v = rng.normal(size=(k, 3)) * 3
+    times = T0 + np.arange(k) * DT + 123_456
+    out = tmp_path / "cmd.mcap"
+    with LogWriter(out, "ros2", force=True) as w:
+        w.write_safe_commands(times, v, "world", like=like)
+        with pytest.raises(InputError, match="NED world") if type_name.startswith("px4") else contextlib.nullcontext():
+            w.write_safe_commands(times, v, "body", like=like, topic="/other")
+    msgs = read_decoded(out, "/sbc/safe_cmd")
+    assert {s for s, _, _ in msgs} == {type_name} and len(msgs) == k
+    if type_name == "geometry_msgs/msg/Twist":
+        np.testing.assert_array_equal([[m.linear.x, m.linear.y, m.linear.z] for _, _, m in msgs], v)
+    else:
+        want = ned_from_enu_vectors(v).astype(np.float32)
+        np.testing.assert_array_equal(np.array([list(m.velocity) for _, _, m in msgs], np.float32), want)
+        assert [m.timestamp for _, _, m in msgs] == (times // 1000).tolist()
+        assert all(np.isnan(list(m.acceleration)).all() and math.isnan(m.yawspeed) for _, _, m in msgs)
