@@ -652,3 +652,13 @@ def test_fixed_size_command_writer(tmp_path, type_name, k):
         np.testing.assert_array_equal(np.array([list(m.velocity) for _, _, m in msgs], np.float32), want)
         assert [m.timestamp for _, _, m in msgs] == (times // 1000).tolist()
         assert all(np.isnan(list(m.acceleration)).all() and math.isnan(m.yawspeed) for _, _, m in msgs)
+
+
+def test_pose_array_too_large_is_skipped_not_decoded(tmp_path):
+    big = [(GATE, IDENTITY)] * 20_000  # 1.1 MB: more gates than any track
+    gates = [("/gates", TIMES[0], "pose_array", TIMES[0], "world", big)]
+    gates += [("/gates", t, "pose_array", t, "world", [(GATE, IDENTITY)]) for t in TIMES[1:]]
+    log = _bag(tmp_path, [("/cmd_vel", t, "twist", u) for t, u in zip(TIMES, world_commands())], gates=gates)
+    flight = read_log(log, TOPICS._replace(gate="/gates"))
+    assert flight.skipped == {"/gates": 1} and any("too large" in w for w in flight.warnings)
+    np.testing.assert_array_equal(flight.gate_id, [0] * (N - 1))

@@ -64,6 +64,8 @@ __all__ = ["iter_log_messages", "read_log"]
 
 _NS = 1_000_000_000
 TIME_SOURCES = ("log", "stamp")
+#: bytes of one message listing gates (PoseArray, sbc.GateTruth): ~18 k poses
+MAX_MULTI_ROW_BYTES = 1 << 20
 # roles whose messages may share a time (several gates at once); the others strictly increase
 _SAME_TIME_ROLES = ("gate", "truth")
 _MALFORMED = (ValueError, KeyError, TypeError, AttributeError, OverflowError)
@@ -454,6 +456,14 @@ class _LogReader:
         """(rows, frame, None, time) of one message, or (None, None, why it is skipped, None).
 
         ``time`` is ``log_time``, or with time_source 'stamp' the message's own stamp."""
+        if len(data) > MAX_MULTI_ROW_BYTES and route.kind in MULTI_ROW_TYPES:
+            # a row per gate: a track has tens of gates, not the millions such a message could list
+            return (
+                None,
+                None,
+                f"message too large ({len(data)} bytes; at most {MAX_MULTI_ROW_BYTES} for a list of gates)",
+                None,
+            )
         try:
             payload = route.decode(data)
         except Exception as exc:  # noqa: BLE001 - a broken payload, whatever the decoder says
