@@ -427,10 +427,12 @@ class _LogReader:
             known = kind in allowed.get(info.message_encoding, ())
         if not known or (info.message_encoding == "cdr" and info.schema_encoding != "ros2msg"):
             expected = ", ".join(f"{n} ({e})" for e, names in allowed.items() for n in names)
+            hint = "; or give cmd_field, the path of its velocity" if role == "command" and known is False else ""
             raise LogError(
                 f"topic {topic} has unknown schema {info.schema_name!r} (schema encoding {info.schema_encoding!r}, "
-                f"message encoding {info.message_encoding!r}); expected one of: {expected}",
+                f"message encoding {info.message_encoding!r}); expected one of: {expected}{hint}",
                 self.path,
+                parameter="cmd_field" if hint else None,
             )
         if self.schema_of.setdefault(topic, kind) != kind:
             raise LogError(f"topic {topic} mixes schemas {self.schema_of[topic]!r} and {kind!r}", self.path)
@@ -492,6 +494,7 @@ class _LogReader:
             raise LogError(
                 f"topic {route.topic.topic} ({route.kind}) has no header stamp: read it with time_source 'log'",
                 self.path,
+                parameter="time_source",
             )
         return stamp
 
@@ -673,10 +676,12 @@ class _LogReader:
                     missing = f"no topic matches {roles[role]}"
                 raise LogError(f"no {what}: {missing} (topics present: {listed}){damage}", path)
         if not len(rows["command"]):
+            why = self.reasons.get(topics.command, "none read")
             raise LogError(
                 f"no usable velocity commands on {topics.command} ({self.skipped.get(topics.command, 0)} skipped: "
-                f"{self.reasons.get(topics.command, 'none read')}){damage}",
+                f"{why}){damage}",
                 path,
+                parameter="cmd_frame" if "cmd_frame" in why else None,  # shown as the CLI's flag
             )
         for role in ("command", "gate"):
             if len(frames.get(role, ())) > 1:
@@ -747,6 +752,7 @@ class _LogReader:
                 f"{_fmt_ns(int(times[i]))} follows one stamped {_fmt_ns(int(times[i - 1]))}; "
                 "read it with time_source 'log'",
                 self.path,
+                parameter="time_source",
             )
 
 
