@@ -290,9 +290,8 @@ def test_gate_glob_without_an_integer_names_the_topic(tmp_path):
 def test_gate_frame_id_outside_world_and_body_needs_tf(tmp_path):
     gates = gate_messages(frame="camera_optical")
     log = _bag(tmp_path, [("/cmd_vel", t, "twist", u) for t, u in zip(TIMES, world_commands())], gates=gates)
-    flight = read_log(log, TOPICS)
-    assert len(flight.gate_id) == 0 and flight.skipped["/gates/gate_0/pose"] == N
-    assert any("camera_optical" in w and "TF" in w for w in flight.warnings)
+    with pytest.raises(LogError, match=r"/gates/gate_\d/pose.*'camera_optical'.*TF"):
+        read_log(log, TOPICS)
 
 
 def test_pose_array_ids_are_indexes(tmp_path):
@@ -532,7 +531,9 @@ def test_compiled_equals_reference(tmp_path_factory, rows, frame):
                     results.append(str(exc))
             a, b = results
             if isinstance(a, str) or isinstance(b, str):
-                assert a == b
+                # both refuse (which topic's problem is named first may differ: the column reader
+                # goes channel by channel through a chunk, the reference message by message)
+                assert isinstance(a, str) and isinstance(b, str), (a, b)
                 continue
             for name in (
                 "cmd_time_ns",

@@ -53,6 +53,7 @@ from .scan import MessageBatch, Scan, first_seen, report_problems, summary_messa
 from .schemas import (
     BOUNDS_METADATA,
     ROLE_TYPES,
+    TopicProblem,
     canonical_type,
     gate_topic_id,
     matches_gate_topic,
@@ -339,6 +340,7 @@ class _LogReader:
         self.role_of = {topic: role for role, topic in self.roles.items() if role != "gate"}
         self.skipped: dict[str, int] = {}
         self.reasons: dict[str, str] = {}  # topic -> why its first message was skipped
+        self.topic_problems: dict[str, str] = {}  # topic -> a problem of the topic (TopicProblem)
         self.per_topic: dict[str, _Topic] = {}  # in the order topics are first seen
         self.schema_of: dict[str, str] = {}  # topic -> canonical type
         self.command_info: ChannelInfo | None = None
@@ -481,6 +483,9 @@ class _LogReader:
                 finite = math.isfinite(sum(checked)) or all(map(math.isfinite, checked))
             else:
                 finite = len(new) == 0 or bool(np.isfinite(np.asarray(new, dtype=float)[:, :8]).all())
+        except TopicProblem as exc:  # skipped; an error at the end if the topic gave nothing else
+            self.topic_problems.setdefault(route.topic.topic, str(exc))
+            return None, None, f"malformed message ({exc})", None
         except _MALFORMED as exc:
             return None, None, f"malformed message ({exc})", None
         if not finite:
@@ -652,8 +657,10 @@ class _LogReader:
             if acc.role is not None:
                 read[acc.role].append(acc)
                 frames[acc.role] |= acc.frames
+        n_rows: dict[str, int] = {}
         for role, accs in read.items():
             parts = [acc.arrays() for acc in accs]
+            n_rows.update((acc.topic, len(p[0])) for acc, p in zip(accs, parts))
             if self.stamped:
                 for acc, (t, _) in zip(accs, parts):
                     self._check_stamps(acc, t)
@@ -683,6 +690,13 @@ class _LogReader:
                 path,
                 parameter="cmd_frame" if "cmd_frame" in why else None,  # shown as the CLI's flag
             )
+        for acc in read.get("gate", ()):
+            # a gate topic none of whose messages could be read for a reason of the topic (a frame no
+            # reader resolves, no gate id): an error, not gates silently missing
+            if acc.topic in self.topic_problems and acc.count and not n_rows[acc.topic]:
+                raise LogError(
+                    f"topic {acc.topic}: none of its {acc.count} messages read: {self.topic_problems[acc.topic]}", path
+                )
         for role in ("command", "gate"):
             if len(frames.get(role, ())) > 1:
                 what = "topic" if len(read.get(role, ())) < 2 else "topics"

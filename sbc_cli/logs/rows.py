@@ -24,7 +24,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from ..frames import enu_from_ned_vectors, quaternion_wxyz_enu_flu_from_ned_frd, quaternion_xyzw_from_wxyz
-from .schemas import command_frame, gate_frame, gate_pose_frame
+from .schemas import TopicProblem, command_frame, gate_frame, gate_pose_frame
 
 __all__ = [
     "MULTI_ROW_TYPES",
@@ -159,7 +159,7 @@ def command_row(
             return v, topic_frame
         frame_id = _frame_id(p)
         if frame_id is None:
-            raise ValueError("the message has no frame_id: give cmd_frame")
+            raise TopicProblem("the message has no frame_id: give cmd_frame")
         return v, command_frame(frame_id, f"field {name!r}")
     if schema == "px4_msgs/msg/TrajectorySetpoint":
         v = _array(p.velocity, 3, "velocity")
@@ -194,7 +194,7 @@ def command_frame_or_none(name: str) -> str | None:
 
 def _px4_frame(frame: str | None) -> str:
     if frame not in (None, "world"):
-        raise ValueError(f"px4_msgs setpoints are in the NED world frame, not {frame!r}")
+        raise TopicProblem(f"px4_msgs setpoints are in the NED world frame, not {frame!r}")
     return "world"
 
 
@@ -223,7 +223,7 @@ def gate_row(schema: str, p, *, topic_id: int | None = None, topic_error: str | 
     else:
         frame = gate_pose_frame(frame_id, "PoseStamped")
         if topic_id is None:
-            raise ValueError(topic_error or f"frame_id {frame_id!r} names no gate and the topic gives no gate id")
+            raise TopicProblem(topic_error or f"frame_id {frame_id!r} names no gate and the topic gives no gate id")
         gate_id = topic_id
     return (gate_id, *_xyz(p.pose.position), *_xyzw(p.pose.orientation), *(math.nan,) * 4), frame
 

@@ -13,6 +13,7 @@ from ..errors import InputError
 
 __all__ = [
     "BOUNDS_METADATA",
+    "TopicProblem",
     "JSON_SCHEMAS",
     "ROLE_TYPES",
     "ROS2_MSGDEFS",
@@ -146,6 +147,11 @@ _MAVROS_TOPIC_RE = re.compile(r"(^|/)setpoint_velocity/cmd_vel(_unstamped)?$")
 _TRAILING_INT_RE = re.compile(r"(\d+)$")
 
 
+class TopicProblem(ValueError):
+    """A problem of a whole topic, not of one message (a frame no reader knows, a topic without a
+    gate id): :func:`read_log` raises it as a LogError naming the topic instead of skipping messages."""
+
+
 def canonical_type(name: str) -> str:
     """The ROS 2 name of a type: ROS 1 style names ("geometry_msgs/PoseStamped") mean the same."""
     parts = name.split("/")
@@ -158,7 +164,7 @@ def command_frame(name: str, where: str) -> str:
         return "world"
     if name in _BODY_FRAMES:
         return "body"
-    raise ValueError(
+    raise TopicProblem(
         f"{where}: command frame {name!r} is neither a world frame "
         f"({', '.join(sorted(_COMMAND_WORLD_FRAMES))}) nor a body frame ({', '.join(sorted(_BODY_FRAMES))}); "
         "give cmd_frame, or read the TF tree"
@@ -175,7 +181,7 @@ def gate_pose_frame(name: str, where: str) -> str:
         return "world"
     if name in _BODY_FRAMES:
         return "drone"
-    raise ValueError(
+    raise TopicProblem(
         f"{where}: frame_id {name!r} is neither a world frame ({', '.join(sorted(_WORLD_FRAMES))}) "
         f"nor the drone's body frame ({', '.join(sorted(_BODY_FRAMES))}); give world_frame, or read the TF tree"
     )
