@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from ros_bags import read_decoded, write_mcap_ros2, write_rosbag_messages
+from ros_bags import read_decoded, write_mcap_ros2_msgdefs, write_rosbag_messages
 from typer.testing import CliRunner
 
 from sbc_cli.cli.app import app
@@ -354,7 +354,7 @@ def _ros_cmd_field_log(tmp_path, frame="base_link"):
         "geometry_msgs/msg/PoseStamped": ROS2_MSGDEFS["geometry_msgs/msg/PoseStamped"],
         "my_msgs/msg/Setpoint": _SETPOINT,
     }
-    return write_mcap_ros2(tmp_path / "field.mcap", msgs, defs)
+    return write_mcap_ros2_msgdefs(tmp_path / "field.mcap", msgs, defs)
 
 
 def test_cmd_field_on_cdr(tmp_path):
@@ -527,7 +527,7 @@ def test_compiled_equals_reference(tmp_path_factory, rows, frame):
         "geometry_msgs/msg/TwistStamped",
         "nav_msgs/msg/Odometry",
     ]
-    log = write_mcap_ros2(d / "cmp.mcap", msgs, {n: ROS2_MSGDEFS[n] for n in names})
+    log = write_mcap_ros2_msgdefs(d / "cmp.mcap", msgs, {n: ROS2_MSGDEFS[n] for n in names})
     for command in ("/twist", "/ts", "/odom"):
         for cmd_frame in (None, "world"):
             topics = LogTopics(pose="/pose", command=command, gate="/gates/*/pose", truth=None)
