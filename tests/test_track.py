@@ -486,7 +486,7 @@ def test_replay_refuses_a_map_the_track_names_but_is_not_given(tmp_path, two_map
     out = runner.invoke(app, ["replay", str(log), "--map", str(gate_path), "--track", str(level)])
     assert out.exit_code != 0 and "--map has no 'pole'" in out.output and "Traceback" not in out.output
     out = runner.invoke(app, ["replay", str(log), "--track", str(level), "--track", str(level)])
-    assert out.exit_code != 0 and "--track is given 2 times" in out.output
+    assert out.exit_code != 0 and "--track was given 2 times" in out.output
     out = runner.invoke(app, ["replay", str(log), "--map", "pole=a.h5", "--map", "pole=b.h5"])
     assert out.exit_code != 0 and "--map pole=... is given twice" in out.output
 

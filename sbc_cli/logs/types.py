@@ -26,12 +26,21 @@ class LogWarning(UserWarning):
 
 
 class LogTopics(NamedTuple):
-    """Topics :func:`read_log` reads. ``gate`` or ``truth`` set to None is not read."""
+    """Topics :func:`read_log` reads. ``gate`` or ``truth`` set to None is not read.
+
+    ``gate`` may be several topics and globs (``"/gates/*/pose"``: ``*`` within one path segment,
+    the gate id being the trailing integer of what it matched). ``cmd_field``: a dotted path to
+    the command's 3-vector (``"twist.linear"``, ``"velocity"``) in messages of any type.
+    ``time_source``: ``"log"`` (MCAP log time) or ``"stamp"`` (the messages' own ``header.stamp``,
+    px4 ``timestamp``).
+    """
 
     pose: str = "/drone/pose"
     command: str = "/policy/cmd"
-    gate: str | None = "/perception/gate"
+    gate: str | tuple[str, ...] | None = "/perception/gate"
     truth: str | None = "/truth/gates"
+    cmd_field: str | None = None
+    time_source: str = "log"
 
 
 class OutputTopics(NamedTuple):
@@ -111,6 +120,8 @@ class FlightLog:
         (NaN: unknown)
     fixed_gate_yaw_bound_deg : (f,) float64 (NaN: unknown)
     gate_map : dict, gate id -> the name of its object's map (``""`` or absent: the default map)
+    cmd_frame_id : str, the input command's ``header.frame_id`` (``""`` if unstamped)
+    cmd_type : str, the input command's type (``"geometry_msgs/msg/Twist"``, ``"sbc.VelocityCommand"``, ...)
     """
 
     path: Path
@@ -143,6 +154,8 @@ class FlightLog:
     fixed_gate_translation_bound_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     fixed_gate_yaw_bound_deg: np.ndarray = field(default_factory=lambda: np.zeros(0))
     gate_map: dict[int, str] = field(default_factory=dict)
+    cmd_frame_id: str = ""
+    cmd_type: str = ""
 
     @property
     def has_truth(self) -> bool:

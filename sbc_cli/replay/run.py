@@ -10,7 +10,6 @@ the true gate poses (:mod:`.truth`) and a figure (:mod:`.plot`).
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import warnings
 from collections.abc import Mapping
@@ -28,6 +27,7 @@ from .truth import BodyShape, truth_clearance
 __all__ = [
     "GateStats",
     "FilteredSteps",
+    "check_cmd_frame",
     "filter_aligned",
     "replay_log",
     "replay_many",
@@ -134,6 +134,23 @@ def _closed_loop(filt, al: Aligned) -> np.ndarray:
     return x
 
 
+def check_cmd_frame(cmd_frame: str | None) -> str | None:
+    """``"world"`` or ``"body"`` (or None) for a command frame given as that or as a frame name
+    (``map``, ``base_link``, ...); InputError for a frame that needs the TF tree."""
+    if cmd_frame is None or cmd_frame in ("world", "body"):
+        return cmd_frame
+    from ..logs.schemas import command_frame
+
+    try:
+        return command_frame(cmd_frame, "cmd_frame")
+    except ValueError:
+        raise InputError(
+            f"cmd_frame {cmd_frame!r} is not world, body or a frame name known to be one of them "
+            "(map, odom, base_link, ...); other frames need the TF tree",
+            parameter="cmd_frame",
+        ) from None
+
+
 def replay_log(
     log_path,
     map_path,
@@ -175,7 +192,8 @@ def replay_log(
     force : bool
         Overwrite existing outputs.
     cmd_frame : {"world", "body"}, optional
-        Override the frame of the logged commands.
+        The frame of the logged commands, over what their messages say (an unstamped
+        ``Twist`` is in the body frame unless this says otherwise).
     progress : callable, optional
         ``progress(done, total)`` is called as the output log is written (steps).
     track : str or Path, optional
@@ -186,14 +204,13 @@ def replay_log(
     from ..filter.barrier import FilterConfig, SafetyFilter
     from ..logs import DEFAULT_TOPICS, LogWarning, read_log
     from ..maps.sample import DistanceMap
-    from .output import open_output, write_results
+    from .output import open_output, safe_command_like, write_results
     from .plot import plot_replay
 
     for p in (out, report_path, plot_path):
         if p is not None:
             check_writable(p, force)
-    if cmd_frame not in (None, "world", "body"):
-        raise InputError(f"cmd_frame must be 'world' or 'body', got {cmd_frame!r}", parameter="cmd_frame")
+    cmd_frame = check_cmd_frame(cmd_frame)
     config = config or FilterConfig()
     topics = topics or DEFAULT_TOPICS
     map_paths = map_paths_by_name(map_path)
@@ -203,9 +220,9 @@ def replay_log(
     loaded: dict = {}  # the maps are read (and checked) before the log, as with one map
     load_maps(map_paths, needed, DistanceMap.load, loaded)
     if track_read is not None:
-        flight = flight_with_track(_read_gates_optional(log_path, topics, read_log), track_read)
+        flight = flight_with_track(_read_gates_optional(log_path, topics, read_log, cmd_frame), track_read)
     else:
-        flight = read_log(log_path, topics)
+        flight = read_log(log_path, topics, cmd_frame=cmd_frame)
     used = {flight.gate_map.get(int(g), "") for g in np.union1d(flight.gate_id, flight.fixed_gate_id)} or {""}
     check_maps_given(map_paths, {name: None for name in used})  # an estimated gate the track does not list
     dmap = load_maps(map_paths, used, DistanceMap.load, loaded)
@@ -214,8 +231,6 @@ def replay_log(
     track_problems = [f"{track_read.path}: {w}" for w in track_read.warnings] if track_read is not None else []
     for problem in track_problems:
         warnings.warn(problem, LogWarning, stacklevel=2)
-    if cmd_frame is not None:
-        flight = dataclasses.replace(flight, cmd_frame=cmd_frame)
     # the output's copy of the input runs in a thread while the filter works
     opened = (
         open_output(out, log_path, flight.encoding, flight.metadata, force)
@@ -226,7 +241,8 @@ def replay_log(
         al = align(flight, max_age_s)
         t_s = (al.time_ns - flight.start_time_ns) / 1e9
         truth = truth_clearance(flight, body) if body is not None else {}
-        cmd_frame, like, skipped, problems = flight.cmd_frame, flight.command_channel, flight.skipped, flight.warnings
+        cmd_frame, skipped, problems = flight.cmd_frame, flight.skipped, flight.warnings
+        like, frame_id = safe_command_like(flight)
         # past alignment the per-message arrays are not needed: the filter reuses their memory
         del flight
         filt = SafetyFilter(dmap, config)
@@ -244,7 +260,9 @@ def replay_log(
             k = len(al.time_ns)
             if progress is not None:
                 progress(0, k)
-            write_results(copied(), cmd_frame, like, al, filtered.result, filtered.d_min, filtered.h_min)
+            write_results(
+                copied(), cmd_frame, like, al, filtered.result, filtered.d_min, filtered.h_min, frame_id=frame_id
+            )
             if progress is not None:
                 progress(k, k)
             rep.output = str(out)
@@ -256,16 +274,16 @@ def replay_log(
     return rep
 
 
-def _read_gates_optional(log_path, topics, read_log):
+def _read_gates_optional(log_path, topics, read_log, cmd_frame=None):
     """``read_log``, where the track says where the gates are: a log without the gate topic is read without it."""
     from ..errors import LogError
 
     try:
-        return read_log(log_path, topics)
+        return read_log(log_path, topics, cmd_frame=cmd_frame)
     except LogError as e:
         if topics.gate is None or not e.detail.startswith("no gate messages"):
             raise
-    return read_log(log_path, topics._replace(gate=None))
+    return read_log(log_path, topics._replace(gate=None), cmd_frame=cmd_frame)
 
 
 def map_paths_by_name(map_path) -> dict[str, Path]:
