@@ -156,14 +156,13 @@ def test_simulator_step_api_flies_the_laps():
 
 
 def test_simulator_detects_collisions():
-    track = Track(np.array([[5.0, 0.0, 2.5]] * 8), np.zeros(8))
+    # start in line with the left post of gate 0 and fly straight at it
+    track = Track(np.array([[5.0, 0.0, 2.5]] * 8), np.zeros(8), np.array([2.0, (GATE_OUTER_M + GATE_OPENING_M) / 4, 2.5]))
     sim = Simulator(
         track,
         SimConfig(laps=1, start_distance_m=3.0, process_noise_mps=0.0, stop_on_collision=True),
         0,
     )
-    # fly straight at the left post of gate 0
-    sim._position = np.array([2.0, (GATE_OUTER_M + GATE_OPENING_M) / 4, 2.5])
     collided = False
     for _ in range(100):
         result = sim.step([4.0, 0, 0], "world")

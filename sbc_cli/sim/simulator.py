@@ -2,29 +2,25 @@
 
 It follows the experiments of the paper (section V) in spirit, not AirSim's physics:
 
-* **Track** (:func:`make_track`): 8 square gates on a closed loop about 50 m long (a regular
-  octagon of gate centres, radius :data:`NOMINAL_RADIUS_M`, at :data:`BASE_HEIGHT_M`).
-  Each gate is moved radially (lateral to the track) and vertically by independent
-  uniform offsets in ``[-difficulty/2, +difficulty/2]``, so the centres of two consecutive
-  gates differ by at most ``difficulty`` metres laterally and vertically relative to the
-  nominal loop (the paper's difficulty levels 0, 0.5, 1.0, 1.5 m). Gates face along the
-  track: a gate's +x axis (the normal of its opening) points from the previous gate
-  towards the next one, in the horizontal plane.
+* **Track** (``sim/tracks.py``): by default 8 square gates on a closed loop about 50 m long,
+  moved laterally and vertically by up to half the difficulty (the paper's levels 0, 0.5,
+  1.0, 1.5 m); also the paper's hard cases (a sharp hairpin, a start facing a gate's side bar,
+  dense gates). Gates face along the track.
 * **Gates**: square frames, outer side :data:`~sbc_cli.gate.GATE_OUTER_M`, opening :data:`~sbc_cli.gate.GATE_OPENING_M`,
   depth :data:`~sbc_cli.gate.GATE_DEPTH_M`, centred on the gate pose.
-* **Drone** (:func:`dynamics_step`): a point (collision radius ``drone_radius_m``) with
-  first-order velocity tracking ``dv/dt = (u - v) / tau`` plus bounded uniform process
-  noise on the velocity, the single-integrator-with-lag the paper's SBC assumes. Its
-  orientation is yaw only; the yaw follows the bearing of the command.
-* **Perception** (:func:`perceive_gate`): the next gate's pose relative to the drone, with
-  bounded uniform errors (finite support, as the paper assumes for its VAE): position
-  errors up to ``translation_bound_m`` along the gate's own x, y, z axes and yaw error up
-  to ``yaw_bound_deg``. These bounds are written in every estimate message.
-* **Policy** (:func:`nominal_policy`): a stand-in for the learned (behaviour-cloned) policy:
-  fly at constant speed towards the perceived centre of the next gate, aimed ``lead_m``
-  past it along the gate's normal so the crossing is straight. It knows nothing of the
-  gate frame, so with perception errors and large offsets it sometimes hits a gate, which
-  is what the safety filter is for.
+* **Drone** (``sim/dynamics.py``): first-order velocity tracking ``dv/dt = (u - v) / tau`` with
+  bounded process noise (the single integrator with a lag the filter assumes; heading follows
+  the command), or a rotorpy multirotor (Hummingbird or Crazyflie) flown by rotorpy's own
+  ``cmd_vel`` controller with rotor dynamics and drag, physics substepped at ``physics_hz``.
+  The pass/miss bookkeeping uses a collision radius ``drone_radius_m``.
+* **Perception** (``sim/noise.py``): the next gate's pose relative to the drone's heading frame,
+  with errors: bounded uniform along the gate's axes (the bounds written in every estimate
+  message, which the inflated map covers), optionally correlated in time, with outliers beyond
+  the bounds, or the spherical (range / azimuth / elevation) model of the paper's VAE.
+* **Policy** (``sim/policies.py``): a stand-in for the learned (behaviour-cloned) policy:
+  ``pursuit`` (constant speed towards a point past the perceived centre) or ``corner`` (faster,
+  cutting the opening's corner). Neither knows the gate's frame, so with perception errors
+  and large offsets they sometimes hit a gate, which is what the safety filter is for.
 
 :class:`Simulator` exposes the loop one step at a time (``observe()`` then ``step(u)``) so
 an experiment can put a safety filter between the policy and the drone.
@@ -40,8 +36,27 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import InputError
-from ..frames import quaternion_xyzw_from_yaw, rotate_z
+from ..frames import (
+    concatenate_quaternions,
+    quaternion_wxyz_from_xyzw,
+    quaternion_xyzw_from_wxyz,
+    quaternion_xyzw_from_yaw,
+    rotate_z,
+    rotation_from_quaternion,
+)
 from ..gate import GATE_OPENING_M, GATE_OUTER_M, gate_distance_m
+from .dynamics import DYNAMICS, VEHICLES, dynamics_step, make_dynamics
+from .noise import NOISE_MODELS, PerceptionNoise
+from .policies import POLICIES, policy_command, pursuit_policy
+from .tracks import (
+    BASE_HEIGHT_M,
+    MAX_DIFFICULTY_M,
+    N_GATES,
+    NOMINAL_RADIUS_M,
+    TRACK_LENGTH_M,
+    Track,
+    make_track,
+)
 
 __all__ = [
     "N_GATES",
@@ -68,15 +83,11 @@ __all__ = [
     "simulate",
 ]
 
-N_GATES = 8
-TRACK_LENGTH_M = 50.0
-# radius of the regular octagon whose perimeter is TRACK_LENGTH_M
-NOMINAL_RADIUS_M = TRACK_LENGTH_M / (2 * N_GATES * math.sin(math.pi / N_GATES))
-# high enough that a gate moved down by MAX_DIFFICULTY_M / 2 stays clear of the ground
-BASE_HEIGHT_M = 2.5
-MAX_DIFFICULTY_M = 2.0
 # logs start at a fixed instant (2023-11-14T22:13:20Z) so that a seed gives the same file
 START_TIME_NS = 1_700_000_000 * 1_000_000_000
+
+#: the pursuit policy under its old name
+nominal_policy = pursuit_policy
 
 
 def _rng(rng: np.random.Generator | int | None) -> np.random.Generator:
@@ -85,61 +96,6 @@ def _rng(rng: np.random.Generator | int | None) -> np.random.Generator:
 
 def _wrap(angle_rad):
     return (np.asarray(angle_rad) + np.pi) % (2 * np.pi) - np.pi
-
-
-class Track(NamedTuple):
-    """Gate poses of a racing track, in racing order (gate ``i`` has id ``i``)."""
-
-    #: (8, 3) gate centres in the world frame, m
-    positions_m: np.ndarray
-    #: (8,) gate yaws, rad: the gate's +x (opening normal) is (cos yaw, sin yaw, 0)
-    yaws_rad: np.ndarray
-
-    @property
-    def quats_xyzw(self) -> np.ndarray:
-        """(8, 4) gate orientations."""
-        return quaternion_xyzw_from_yaw(self.yaws_rad)
-
-    @property
-    def ids(self) -> np.ndarray:
-        """(8,) gate ids 0..7."""
-        return np.arange(len(self.positions_m))
-
-    @property
-    def length_m(self) -> float:
-        """Length of the closed polygon through the gate centres."""
-        return float(np.linalg.norm(np.roll(self.positions_m, -1, axis=0) - self.positions_m, axis=1).sum())
-
-
-def make_track(difficulty_m: float, rng: np.random.Generator | int | None = None) -> Track:
-    """Generate a loop of 8 gates whose consecutive centres are offset by up to ``difficulty_m``.
-
-    Parameters
-    ----------
-    difficulty_m : float
-        Maximum lateral and vertical offset between the centres of two consecutive gates,
-        relative to the nominal loop, in ``[0, MAX_DIFFICULTY_M]``.
-    rng : numpy Generator or int seed
-
-    Returns
-    -------
-    Track
-        ``positions_m`` (8, 3) and ``yaws_rad`` (8,).
-    """
-    difficulty_m = float(difficulty_m)
-    if not (0.0 <= difficulty_m <= MAX_DIFFICULTY_M):
-        raise InputError(f"difficulty must be between 0 and {MAX_DIFFICULTY_M} m, not {difficulty_m}")
-    rng = _rng(rng)
-    angles = 2 * np.pi * np.arange(N_GATES) / N_GATES
-    radial = np.stack([np.cos(angles), np.sin(angles), np.zeros(N_GATES)], axis=1)
-    # offsets in [-d/2, d/2]: any two gates, consecutive ones included, differ by <= d
-    lateral, vertical = rng.uniform(-0.5 * difficulty_m, 0.5 * difficulty_m, size=(2, N_GATES))
-    positions = (NOMINAL_RADIUS_M + lateral)[:, None] * radial
-    positions[:, 2] = BASE_HEIGHT_M + vertical
-    # face along the track: from the previous gate towards the next (counter-clockwise)
-    ahead = np.roll(positions, -1, axis=0) - np.roll(positions, 1, axis=0)
-    yaws = np.arctan2(ahead[:, 1], ahead[:, 0])
-    return Track(positions, yaws)
 
 
 def to_gate_frame(points_m, gate_position_m, gate_yaw_rad) -> np.ndarray:
@@ -169,7 +125,7 @@ def sample_perception_noise(
 def perceive_gate(
     gate_position_m, gate_yaw_rad, drone_position_m, drone_yaw_rad, delta_m=0.0, delta_yaw_rad=0.0
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Pose of a gate relative to the drone's (yaw-only) body frame, with errors applied.
+    """Pose of a gate relative to the drone's (yaw-only) heading frame, with errors applied.
 
     Parameters
     ----------
@@ -192,42 +148,9 @@ def perceive_gate(
     return rel, _wrap(np.asarray(gate_yaw_rad) + delta_yaw_rad - drone_yaw_rad)
 
 
-def nominal_policy(gate_position_m, gate_yaw_rad, speed_mps: float, lead_m: float) -> np.ndarray:
-    """The stand-in nominal policy: a velocity (..., 3) towards the perceived next gate.
-
-    Aims at the point ``lead_m`` past the perceived centre along the gate's normal and
-    flies there at ``speed_mps``. Inputs and output are in the drone frame; broadcasting.
-    """
-    p = np.asarray(gate_position_m, dtype=float)
-    yaw = np.asarray(gate_yaw_rad, dtype=float)
-    aim = p + lead_m * np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], axis=-1)
-    norm = np.linalg.norm(aim, axis=-1, keepdims=True)
-    return speed_mps * aim / np.maximum(norm, 1e-9)
-
-
 def body_to_world(v_body, yaw_rad) -> np.ndarray:
-    """Rotate vectors (..., 3) from the yaw-only body frame to the world frame."""
+    """Rotate vectors (..., 3) from the yaw-only heading frame to the world frame."""
     return rotate_z(v_body, yaw_rad)
-
-
-def dynamics_step(
-    position_m, velocity_mps, u_world_mps, dt_s: float, tau_s: float, noise_mps=0.0
-) -> tuple[np.ndarray, np.ndarray]:
-    """One step of first-order velocity tracking, ``dv/dt = (u - v)/tau``, ``dx/dt = v + w``.
-
-    The velocity update is exact for a command held over the step; the position uses the
-    mean velocity of the step plus the process noise ``noise_mps`` (..., 3).
-
-    Returns
-    -------
-    position_m, velocity_mps : (..., 3)
-    """
-    u = np.asarray(u_world_mps, dtype=float)
-    v0 = np.asarray(velocity_mps, dtype=float)
-    keep = math.exp(-dt_s / tau_s) if tau_s > 0 else 0.0
-    v1 = u + (v0 - u) * keep
-    p1 = np.asarray(position_m, dtype=float) + (0.5 * (v0 + v1) + noise_mps) * dt_s
-    return p1, v1
 
 
 @dataclass(frozen=True)
@@ -247,16 +170,37 @@ class SimConfig:
     laps: int = 3
     max_time_s: float | None = None  # default: 30 s per lap
     stop_on_collision: bool = False
+    #: "first-order" or "rotorpy" (sim/dynamics.py); rotorpy's vehicle and physics rate
+    dynamics: str = "first-order"
+    vehicle: str = "hummingbird"
+    physics_hz: float = 100.0
+    #: perception errors (sim/noise.py): model, correlation time, outlier rate and size
+    noise_model: str = "uniform"
+    noise_corr_s: float = 0.0
+    bound_violations: float = 0.0
+    bound_excess: float = 0.5
+    #: nominal policy (sim/policies.py)
+    policy: str = "pursuit"
 
     def __post_init__(self):
         if not (1.0 <= self.rate_hz <= 1000.0):
-            raise InputError(f"rate must be between 1 and 1000 Hz, not {self.rate_hz}")
+            raise InputError(f"rate must be between 1 and 1000 Hz, not {self.rate_hz}", parameter="rate_hz")
         if not (isinstance(self.laps, int) and 1 <= self.laps <= 100):
-            raise InputError(f"laps must be a whole number from 1 to 100, not {self.laps}")
+            raise InputError(f"laps must be a whole number from 1 to 100, not {self.laps}", parameter="laps")
         if self.speed_mps <= 0 or self.tau_s < 0 or self.yaw_tau_s < 0:
             raise InputError("speed must be positive and time constants non-negative")
         if min(self.translation_bound_m) < 0 or self.yaw_bound_deg < 0 or self.process_noise_mps < 0:
             raise InputError("noise bounds must be non-negative")
+        for name, value, allowed in (
+            ("dynamics", self.dynamics, DYNAMICS),
+            ("vehicle", self.vehicle, VEHICLES),
+            ("noise", self.noise_model, NOISE_MODELS),
+            ("policy", self.policy, POLICIES),
+        ):
+            if value not in allowed:
+                raise InputError(f"{name} must be one of {', '.join(allowed)}, not {value!r}", parameter=name)
+        if self.dynamics == "rotorpy" and not (100.0 <= self.physics_hz <= 5000.0):
+            raise InputError(f"physics_hz must be between 100 and 5000, not {self.physics_hz}", parameter="physics_hz")
 
     @property
     def dt_ns(self) -> int:
@@ -268,23 +212,37 @@ class SimConfig:
         """Time after which a run stops even if the laps are not done."""
         return self.max_time_s if self.max_time_s is not None else 30.0 * self.laps
 
+    def perception_noise(self) -> PerceptionNoise:
+        """A fresh error source of this configuration (one per estimator)."""
+        return PerceptionNoise(
+            self.noise_model,
+            self.translation_bound_m,
+            self.yaw_bound_deg,
+            1.0 / self.rate_hz,
+            self.noise_corr_s,
+            self.bound_violations,
+            self.bound_excess,
+        )
+
 
 class DroneState(NamedTuple):
-    """The simulated drone: time, position (3,) m, velocity (3,) m/s, yaw rad (world frame)."""
+    """The simulated drone: time, position (3,) m, velocity (3,) m/s, heading rad (world frame), attitude."""
 
     time_s: float
     position_m: np.ndarray
     velocity_mps: np.ndarray
     yaw_rad: float
+    #: (4,) body-to-world rotation xyzw when it is more than the heading (rotorpy), else None
+    attitude_xyzw: np.ndarray | None = None
 
     @property
     def quat_xyzw(self) -> np.ndarray:
         """(4,) body-to-world rotation."""
-        return quaternion_xyzw_from_yaw(self.yaw_rad)
+        return quaternion_xyzw_from_yaw(self.yaw_rad) if self.attitude_xyzw is None else self.attitude_xyzw
 
 
 class GateObservation(NamedTuple):
-    """A perception estimate of the next gate, relative to the drone (frame ``"drone"``)."""
+    """A perception estimate of the next gate, relative to the drone's heading frame (x forward, z up)."""
 
     gate_id: int
     position_m: np.ndarray  # (3,)
@@ -306,6 +264,9 @@ class StepResult(NamedTuple):
     missed_gate: int  # id of the target gate crossed outside its opening, -1 if none
     collided: bool  # a new contact with a gate frame began this step
     done: bool
+    #: (k, 3) positions and (k, 4) xyzw attitudes at every physics step of this control step
+    path_m: np.ndarray | None = None
+    path_quat_xyzw: np.ndarray | None = None
 
 
 class Simulator:
@@ -329,16 +290,22 @@ class Simulator:
         self.track = track
         self.config = config or SimConfig()
         self.rng = _rng(rng)
+        self.n_gates = len(track.positions_m)
         yaw0 = float(track.yaws_rad[0])
         normal0 = np.array([math.cos(yaw0), math.sin(yaw0), 0.0])
-        self._position = track.positions_m[0] - self.config.start_distance_m * normal0
-        self._velocity = np.zeros(3)
-        self._yaw = yaw0
+        start = (
+            track.start_m
+            if track.start_m is not None
+            else track.positions_m[0] - self.config.start_distance_m * normal0
+        )
+        self.dynamics = make_dynamics(self.config, np.asarray(start, dtype=float), yaw0)
+        self.noise = self.config.perception_noise()
         self._step = 0
         self.target = 0  # id of the next gate to fly through
         self.gates_passed = 0
         self.gates_missed = 0
         self.collisions = 0
+        self.outside_bounds = 0  # estimates whose error exceeded the assumed bounds
         self.min_distance_m = math.inf
         self._in_contact = False
 
@@ -347,14 +314,28 @@ class Simulator:
         return self._step / self.config.rate_hz
 
     @property
+    def step_index(self) -> int:
+        return self._step
+
+    @property
+    def _position(self) -> np.ndarray:
+        return self.dynamics.position_m
+
+    @property
+    def _yaw(self) -> float:
+        return float(self.dynamics.yaw_rad)
+
+    @property
     def state(self) -> DroneState:
-        return DroneState(self.time_s, self._position.copy(), self._velocity.copy(), self._yaw)
+        d = self.dynamics
+        attitude = None if d.name == "first-order" else d.quat_xyzw.copy()
+        return DroneState(self.time_s, d.position_m.copy(), d.velocity_mps.copy(), float(d.yaw_rad), attitude)
 
     @property
     def done(self) -> bool:
         cfg = self.config
         return (
-            self.gates_passed + self.gates_missed >= cfg.laps * N_GATES
+            self.gates_passed + self.gates_missed >= cfg.laps * self.n_gates
             or self.time_s >= cfg.time_limit_s
             or (cfg.stop_on_collision and self.collisions > 0)
         )
@@ -365,26 +346,26 @@ class Simulator:
         pos, yaw = perceive_gate(self.track.positions_m[i], self.track.yaws_rad[i], self._position, self._yaw)
         return pos, float(yaw)
 
-    def observe(self) -> GateObservation:
-        """Perceive the next gate, with bounded uniform errors (draws from the rng)."""
+    def estimate(self, gate: int, noise: PerceptionNoise, rng: np.random.Generator) -> GateObservation:
+        """An estimate of gate ``gate`` with errors from ``noise`` (draws from ``rng``)."""
         cfg = self.config
-        delta, dyaw = sample_perception_noise(self.rng, cfg.translation_bound_m, cfg.yaw_bound_deg)
-        i = self.target
-        pos, yaw = perceive_gate(
-            self.track.positions_m[i],
-            self.track.yaws_rad[i],
-            self._position,
-            self._yaw,
-            delta,
-            dyaw,
-        )
+        gate_pos, gate_yaw = self.track.positions_m[gate], float(self.track.yaws_rad[gate])
+        delta, dyaw = noise.sample(rng, int(gate), self._step, gate_pos, gate_yaw, self._position)
+        pos, yaw = perceive_gate(gate_pos, gate_yaw, self._position, self._yaw, delta, dyaw)
         return GateObservation(
-            i,
-            pos,
-            float(yaw),
-            np.asarray(cfg.translation_bound_m, dtype=float),
-            float(cfg.yaw_bound_deg),
+            int(gate), pos, float(yaw), np.asarray(cfg.translation_bound_m, dtype=float), float(cfg.yaw_bound_deg)
         )
+
+    def observe(self) -> GateObservation:
+        """Perceive the next gate, with the configured errors (draws from the rng)."""
+        before = self.noise.outliers
+        obs = self.estimate(self.target, self.noise, self.rng)
+        if self.config.noise_model == "spherical" or self.noise.outliers > before:
+            true_pos, true_yaw = self.true_gate_relative()
+            gate_yaw = float(self.track.yaws_rad[self.target])
+            delta = rotate_z(rotate_z(obs.position_m - true_pos, self._yaw), -gate_yaw)
+            self.outside_bounds += self.noise.outside_bounds(delta, float(_wrap(obs.yaw_rad - true_yaw)))
+        return obs
 
     def step(self, u_mps, frame: str = "body") -> StepResult:
         """Apply velocity command ``u_mps`` (3,) in ``frame`` ("body" or "world") for one step."""
@@ -396,14 +377,8 @@ class Simulator:
             raise InputError("velocity command is not finite")
         u_world = body_to_world(u, self._yaw) if frame == "body" else u
         dt = 1.0 / cfg.rate_hz
-        noise = self.rng.uniform(-cfg.process_noise_mps, cfg.process_noise_mps, size=3)
-        old = self._position
-        self._position, self._velocity = dynamics_step(old, self._velocity, u_world, dt, cfg.tau_s, noise)
-        # the camera looks where the drone is told to go
-        if np.hypot(u_world[0], u_world[1]) > 1e-6:
-            bearing = math.atan2(u_world[1], u_world[0])
-            gain = 1.0 - math.exp(-dt / cfg.yaw_tau_s) if cfg.yaw_tau_s > 0 else 1.0
-            self._yaw = float(_wrap(self._yaw + gain * _wrap(bearing - self._yaw)))
+        old = self._position.copy()
+        path, path_q = self.dynamics.step(u_world, dt, self.rng)
         self._step += 1
 
         passed = missed = -1
@@ -424,8 +399,8 @@ class Simulator:
                 missed = i
                 self.gates_missed += 1
                 hit = reach <= GATE_OUTER_M / 2 + cfg.drone_radius_m
-            self.target = (i + 1) % N_GATES
-        local = to_gate_frame(self._position, self.track.positions_m, self.track.yaws_rad)
+            self.target = (i + 1) % self.n_gates
+        local = to_gate_frame(path, self.track.positions_m[:, None], self.track.yaws_rad[:, None])
         distance = float(gate_distance_m(local).min())
         self.min_distance_m = min(self.min_distance_m, distance)
         contact = hit or distance <= cfg.drone_radius_m
@@ -433,7 +408,25 @@ class Simulator:
         self._in_contact = contact
         if collided:
             self.collisions += 1
-        return StepResult(self.state, passed, missed, collided, self.done)
+        return StepResult(self.state, passed, missed, collided, self.done, path, path_q)
+
+
+def _in_body_frame(state: DroneState, vector_heading, quat_heading_xyzw=None):
+    """A vector (3,) and a rotation given in the heading frame, expressed in the full body frame of ``state``.
+
+    The identity for a yaw-only attitude (the first-order drone): the log stays bit for bit.
+    """
+    if state.attitude_xyzw is None:
+        return vector_heading, quat_heading_xyzw
+    q_att = quaternion_wxyz_from_xyzw(state.attitude_xyzw)
+    q_yaw = quaternion_wxyz_from_xyzw(quaternion_xyzw_from_yaw(state.yaw_rad))
+    # body <- world <- heading: the attitude's inverse (conjugate) after the heading rotation
+    q_body_heading = concatenate_quaternions(q_att * np.array([1.0, -1.0, -1.0, -1.0]), q_yaw)
+    v = rotation_from_quaternion(q_body_heading) @ np.asarray(vector_heading, dtype=float)
+    if quat_heading_xyzw is None:
+        return v, None
+    q = concatenate_quaternions(q_body_heading, quaternion_wxyz_from_xyzw(quat_heading_xyzw))
+    return v, quaternion_xyzw_from_wxyz(q)
 
 
 def fly(sim: Simulator, log, safe_command=None, after_step=None) -> int:
@@ -470,18 +463,20 @@ def fly(sim: Simulator, log, safe_command=None, after_step=None) -> int:
         state = sim.state
         log.write_pose(t_ns, state.position_m, state.quat_xyzw)
         obs = sim.observe()
+        # the log's "drone" frame is the logged pose's (the full attitude with rotorpy)
+        est_pos, est_quat = _in_body_frame(state, obs.position_m, obs.quat_xyzw)
         log.write_gate_estimate(
             t_ns,
             obs.gate_id,
-            obs.position_m,
-            obs.quat_xyzw,
+            est_pos,
+            est_quat,
             "drone",
             translation_bound_m=obs.translation_bound_m,
             yaw_bound_deg=obs.yaw_bound_deg,
         )
-        u_body = nominal_policy(obs.position_m, obs.yaw_rad, cfg.speed_mps, cfg.lead_m)
-        log.write_command(t_ns, u_body, "body")
-        u_world = body_to_world(u_body, state.yaw_rad)
+        u_heading = policy_command(cfg.policy, obs.position_m, obs.yaw_rad, cfg.speed_mps, cfg.lead_m)
+        log.write_command(t_ns, _in_body_frame(state, u_heading)[0], "body")
+        u_world = body_to_world(u_heading, state.yaw_rad)
         if safe_command is not None:
             u_world = np.asarray(safe_command(state, obs, u_world), dtype=float).reshape(3)
             log.write_safe_command(t_ns, u_world, "world")
@@ -569,8 +564,8 @@ def simulate(
                 "seed": str(int(seed)),
                 "difficulty_m": repr(float(difficulty_m)),
                 "track_length_m": f"{track.length_m:.3f}",
-                "policy": "stand-in: constant speed towards the perceived next gate centre (not a learned policy)",
                 **{k: repr(v) for k, v in asdict(cfg).items()},
+                "policy": f"stand-in {cfg.policy!r} (sim/policies.py; not a learned policy)",
             },
         )
         if encoding == "ros2":
