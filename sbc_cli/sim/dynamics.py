@@ -31,6 +31,8 @@ from ..frames import quaternion_xyzw_from_yaw
 __all__ = [
     "DYNAMICS",
     "VEHICLES",
+    "VELOCITY_GAIN_PER_S",
+    "ACCEL_LIMIT_MPS2",
     "dynamics_step",
     "FirstOrderDynamics",
     "RotorpyDynamics",
@@ -41,8 +43,12 @@ __all__ = [
 ]
 
 DYNAMICS = ("first-order", "rotorpy")
-VEHICLES = ("hummingbird", "crazyflie")
+VEHICLES = ("crazyflie", "hummingbird")
 _GRAVITY_MPS2 = 9.81  # rotorpy's value
+#: rotorpy's velocity-loop gain the simulator uses (1 / the first-order tau of 0.2 s), see RotorpyDynamics
+VELOCITY_GAIN_PER_S = 5.0
+#: the horizontal acceleration limit of the velocity loop the simulator uses with rotorpy
+ACCEL_LIMIT_MPS2 = 8.0
 
 
 def _wrap(angle_rad):
@@ -124,7 +130,7 @@ def _import_multirotor():
 
 
 def vehicle_params(vehicle: str) -> dict:
-    """rotorpy's physical parameters of ``vehicle`` ("hummingbird": AscTec Hummingbird, 0.5 kg; "crazyflie")."""
+    """rotorpy's parameters of ``vehicle`` ("crazyflie": Bitcraze Crazyflie 2, 30 g; "hummingbird": AscTec, 0.5 kg)."""
     _import_multirotor()
     if vehicle == "hummingbird":
         from rotorpy.vehicles.hummingbird_params import quad_params
@@ -141,23 +147,49 @@ def hover_rotor_speed_rad_s(params: dict) -> float:
 
 
 class RotorpyDynamics:
-    """A rotorpy multirotor under its own ``cmd_vel`` controller, starting in hover.
+    """A rotorpy multirotor under rotorpy's velocity -> attitude -> motor-speed controller, starting in hover.
 
     Parameters
     ----------
     position_m : (3,) start position
     yaw_rad : start heading (rotorpy's controller turns it to 0)
-    vehicle : "hummingbird" or "crazyflie"
+    vehicle : "crazyflie" or "hummingbird"
     physics_hz : physics rate; a control step of ``dt`` runs ``round(dt * physics_hz)`` rotorpy steps
+    velocity_gain_per_s : ``k_v`` of the velocity loop ``a = k_v (u - v)`` (None: the vehicle file's, 10 /s).
+        The simulator sets ``1 / tau_s``, the first-order drone's rate.
+    accel_limit_mps2 : None, or the largest horizontal acceleration the velocity loop asks for.
+        None: rotorpy's ``cmd_vel`` abstraction as it is (``a = k_v (u - v)``, unlimited). A number:
+        the same loop with its horizontal part clipped to this norm (as PX4's ``MPC_ACC_HOR``), its
+        output (plus gravity) given to rotorpy's ``cmd_acc`` abstraction, which is the same SE(3)
+        thrust and attitude controller ``cmd_vel`` calls. Why: under the filter's step commands the
+        unlimited loop asks for 20-40 m/s^2, the attitude loop drives rotors to 0 rad/s, and the
+        vehicle loses height (measured with 4 m/s random steps, 0.2 s each: the Crazyflie at
+        k_v = 5 /s fell 28 m, with the 8 m/s^2 limit its vertical speed stayed under 0.5 m/s).
     """
 
     name = "rotorpy"
 
-    def __init__(self, position_m, yaw_rad: float = 0.0, vehicle: str = "hummingbird", physics_hz: float = 100.0):
+    def __init__(
+        self,
+        position_m,
+        yaw_rad: float = 0.0,
+        vehicle: str = "crazyflie",
+        physics_hz: float = 100.0,
+        velocity_gain_per_s: float | None = VELOCITY_GAIN_PER_S,
+        accel_limit_mps2: float | None = ACCEL_LIMIT_MPS2,
+    ):
         Multirotor = _import_multirotor()
         if not (100.0 <= physics_hz <= 5000.0):
             raise InputError(f"physics_hz must be between 100 and 5000, not {physics_hz}", parameter="physics_hz")
+        if accel_limit_mps2 is not None and not (0.5 <= accel_limit_mps2 <= 100.0):
+            raise InputError(
+                f"accel_limit_mps2 must be between 0.5 and 100, not {accel_limit_mps2}", parameter="accel_limit_mps2"
+            )
         self.params = vehicle_params(vehicle)
+        if velocity_gain_per_s is not None:
+            self.params["k_v"] = float(velocity_gain_per_s)
+        self.gain_per_s = float(self.params.get("k_v", 10.0))
+        self.accel_limit_mps2 = accel_limit_mps2
         self.physics_hz = float(physics_hz)
         hover = hover_rotor_speed_rad_s(self.params)
         self.state = {
@@ -168,8 +200,9 @@ class RotorpyDynamics:
             "wind": np.zeros(3),
             "rotor_speeds": np.full(self.params["num_rotors"], hover),
         }
+        abstraction = "cmd_vel" if accel_limit_mps2 is None else "cmd_acc"
         self.vehicle = Multirotor(
-            self.params, initial_state=self.state, control_abstraction="cmd_vel", aero=True, enable_ground=False
+            self.params, initial_state=self.state, control_abstraction=abstraction, aero=True, enable_ground=False
         )
 
     @property
@@ -193,16 +226,28 @@ class RotorpyDynamics:
     def rotor_speeds_rad_s(self) -> np.ndarray:
         return self.state["rotor_speeds"]
 
+    def _control(self, u: np.ndarray) -> dict:
+        if self.accel_limit_mps2 is None:
+            return {"cmd_v": u}
+        # rotorpy's cmd_vel loop, a = -k_v (v - u), with the horizontal part limited
+        a = -self.gain_per_s * (self.state["v"] - u)
+        h = math.hypot(a[0], a[1])
+        if h > self.accel_limit_mps2:
+            a[:2] *= self.accel_limit_mps2 / h
+        a[2] += _GRAVITY_MPS2  # cmd_acc is the mass-normalised thrust vector
+        return {"cmd_acc": a}
+
     def step(self, u_world_mps, dt_s: float, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Fly the held world-frame command for ``dt_s``; returns every substep's pose, (k, 3) and (k, 4).
 
         ``rng`` is unused (rotorpy draws no noise here: the vehicles' ``motor_noise_std`` is 0).
         """
         n = max(1, round(dt_s * self.physics_hz))
-        control = {"cmd_v": np.asarray(u_world_mps, dtype=float).reshape(3).copy()}
+        u = np.asarray(u_world_mps, dtype=float).reshape(3).copy()
         positions, quats = np.empty((n, 3)), np.empty((n, 4))
         for k in range(n):
-            self.state = self.vehicle.step(self.state, control, dt_s / n)
+            # the controller runs at the physics rate, as in rotorpy's own loop
+            self.state = self.vehicle.step(self.state, self._control(u), dt_s / n)
             positions[k], quats[k] = self.state["x"], self.state["q"]
         if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(self.state["v"]))):
             raise InputError(f"rotorpy diverged at physics_hz {self.physics_hz:g}: raise it", parameter="physics_hz")
@@ -215,5 +260,6 @@ def make_dynamics(cfg, position_m, yaw_rad: float):
         return FirstOrderDynamics(position_m, yaw_rad, cfg.tau_s, cfg.yaw_tau_s, cfg.process_noise_mps)
     if cfg.dynamics == "rotorpy":
         # heading 0: rotorpy's cmd_vel controller holds it there, a start at another heading only adds a turn
-        return RotorpyDynamics(position_m, 0.0, cfg.vehicle, cfg.physics_hz)
+        gain = 1.0 / cfg.tau_s if cfg.tau_s > 0 else None
+        return RotorpyDynamics(position_m, 0.0, cfg.vehicle, cfg.physics_hz, gain, cfg.accel_limit_mps2)
     raise InputError(f"dynamics must be one of {', '.join(DYNAMICS)}, not {cfg.dynamics!r}", parameter="dynamics")

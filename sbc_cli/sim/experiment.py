@@ -27,7 +27,7 @@ from __future__ import annotations
 import json
 import math
 import tempfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -45,10 +45,35 @@ __all__ = [
     "build_maps",
     "run_experiment",
     "aggregate",
+    "wilson_interval",
 ]
 
 METHODS = ("nominal", "sbc", "sbc-uncertainty", "lookahead")
-SWEEPABLE = {"gamma": "gamma_per_s", "radius_m": "radius_m", "alpha_mps": "alpha_mps"}
+SWEEPABLE = {
+    "gamma": "gamma_per_s",
+    "radius_m": "radius_m",
+    "alpha_mps": "alpha_mps",
+    "noise_corr_s": "noise_corr_s",
+    "bound_violations": "bound_violations",
+    "bound_excess": "bound_excess",
+}
+#: sweeps of the perception errors: every method (the policy alone too) runs at every value
+NOISE_SWEEPS = ("noise_corr_s", "bound_violations", "bound_excess")
+#: the fields a TrialSpec copies from the ExperimentConfig as they are
+_SIM_FIELDS = (
+    "dynamics",
+    "vehicle",
+    "physics_hz",
+    "accel_limit_mps2",
+    "control_hz",
+    "track",
+    "policy",
+    "noise_model",
+    "noise_corr_s",
+    "bound_violations",
+    "bound_excess",
+    "body",
+)
 
 
 @dataclass(frozen=True)
@@ -66,6 +91,22 @@ class ExperimentConfig:
     body_radius_m: float = 0.25
     lookahead: int = 1
     sweep: tuple[str, tuple[float, ...]] | None = None
+    #: the drone (sim/dynamics.py): "first-order" or "rotorpy", its vehicle, physics and control rates
+    dynamics: str = "first-order"
+    vehicle: str = "crazyflie"
+    physics_hz: float = 100.0
+    accel_limit_mps2: float | None = 8.0
+    control_hz: float = 20.0
+    #: the track kind (sim/tracks.py) and the nominal policy (sim/policies.py)
+    track: str = "loop"
+    policy: str = "pursuit"
+    #: perception errors (sim/noise.py)
+    noise_model: str = "uniform"
+    noise_corr_s: float = 0.0
+    bound_violations: float = 0.0
+    bound_excess: float = 0.5
+    #: the collision body ("sphere:R" or "box:SX,SY,SZ"); "" is a sphere of body_radius_m
+    body: str = ""
 
     def __post_init__(self):
         if not (isinstance(self.tracks, int) and 1 <= self.tracks <= 10000):
@@ -89,6 +130,19 @@ class ExperimentConfig:
                 raise InputError(
                     f"sweep must be NAME=v1,v2,... with NAME one of {', '.join(SWEEPABLE)}", parameter="sweep"
                 )
+        from ..replay.truth import parse_body
+        from .tracks import TRACK_KINDS
+
+        if self.track not in TRACK_KINDS:
+            raise InputError(f"track must be one of {', '.join(TRACK_KINDS)}, got {self.track!r}", parameter="track")
+        if self.body:
+            parse_body(self.body)
+        # the simulator's own checks (dynamics, vehicle, noise, policy, rates) and the noise's
+        sim = _sim_config(self, self.laps, self.body_radius_m)
+        sim.perception_noise()
+        if self.sweep is not None and self.sweep[0] in NOISE_SWEEPS:
+            for v in self.sweep[1]:
+                _sim_config(replace(self, sweep=None, **{self.sweep[0]: v}), 1, 0.25).perception_noise()
 
     @property
     def all_methods(self) -> tuple[str, ...]:
@@ -108,11 +162,43 @@ class TrialSpec:
     alpha_mps: float
     body_radius_m: float
     sweep_value: float | None = None
+    dynamics: str = "first-order"
+    vehicle: str = "crazyflie"
+    physics_hz: float = 100.0
+    accel_limit_mps2: float | None = 8.0
+    control_hz: float = 20.0
+    track: str = "loop"
+    policy: str = "pursuit"
+    noise_model: str = "uniform"
+    noise_corr_s: float = 0.0
+    bound_violations: float = 0.0
+    bound_excess: float = 0.5
+    body: str = ""
 
     @property
     def name(self) -> str:
         extra = "" if self.sweep_value is None else f"-s{self.sweep_value:g}"
         return f"L{self.level_m:g}-T{self.track_index:02d}-{self.method}{extra}"
+
+
+def _sim_config(src, laps: int, body_radius_m: float):
+    """The SimConfig of an ExperimentConfig or a TrialSpec ``src``."""
+    from .simulator import SimConfig
+
+    return SimConfig(
+        laps=laps,
+        drone_radius_m=body_radius_m,
+        rate_hz=src.control_hz,
+        dynamics=src.dynamics,
+        vehicle=src.vehicle,
+        physics_hz=src.physics_hz,
+        accel_limit_mps2=src.accel_limit_mps2,
+        noise_model=src.noise_model,
+        noise_corr_s=src.noise_corr_s,
+        bound_violations=src.bound_violations,
+        bound_excess=src.bound_excess,
+        policy=src.policy,
+    )
 
 
 @dataclass
@@ -132,6 +218,10 @@ class TrialResult:
     gates_m: list = field(default_factory=list)
     log_name: str = ""
     log_bytes: bytes = b""
+    #: estimates whose error exceeded the assumed bounds (outliers, the spherical model), of all estimates
+    outside_bounds_estimates: int = 0
+    estimates: int = 0
+    wall_s: float = 0.0  # the trial's wall time (not a result: it differs between runs)
 
 
 def _trial_rngs(spec: TrialSpec):
@@ -145,31 +235,32 @@ def _trial_rngs(spec: TrialSpec):
 
 def run_trial(spec: TrialSpec, maps: dict) -> TrialResult:
     """Fly one trial; ``maps`` holds the DistanceMap objects ``raw`` and ``inflated``."""
+    import time
+
     import fcl
 
     from ..filter.barrier import FilterConfig, FilterStatus, SafetyFilter
-    from ..frames import GatePose, quaternion_wxyz_from_yaw
-    from ..gate import gate_distance_m
+    from ..frames import GatePose, quaternion_wxyz_from_xyzw, quaternion_wxyz_from_yaw
+    from ..gate import GATE_OUTER_M, gate_distance_m
     from ..logs import LogWriter
-    from ..replay.truth import BodyShape, body_collision_object, gate_collision_objects, in_contact
-    from .simulator import (
-        N_GATES,
-        SimConfig,
-        Simulator,
-        body_to_world,
-        fly,
-        make_track,
-        perceive_gate,
-        sample_perception_noise,
-        to_gate_frame,
-    )
+    from ..replay.truth import BodyShape, body_collision_object, gate_collision_objects, in_contact, parse_body
+    from .simulator import Simulator, body_to_world, fly, to_gate_frame
+    from .tracks import track_for
 
+    wall0 = time.perf_counter()
     track_rng, sim_rng, extra_rng = _trial_rngs(spec)
-    track = make_track(spec.level_m, track_rng)
-    cfg = SimConfig(laps=spec.laps, drone_radius_m=spec.body_radius_m)
+    track = track_for(spec.track, spec.level_m, track_rng)
+    n_gates = len(track.positions_m)
+    cfg = _sim_config(spec, spec.laps, spec.body_radius_m)
     sim = Simulator(track, cfg, sim_rng)
+    extra_noise = cfg.perception_noise()  # the second gate's estimator (lookahead)
     gates = gate_collision_objects(track.positions_m, quaternion_wxyz_from_yaw(track.yaws_rad))
-    body = body_collision_object(BodyShape("sphere", (spec.body_radius_m,)))
+    shape = parse_body(spec.body) if spec.body else BodyShape("sphere", (spec.body_radius_m,))
+    body = body_collision_object(shape)
+    # gates whose frame may touch the body: centre within the frame's half-diagonal plus the body's reach
+    reach_m = GATE_OUTER_M / math.sqrt(2) + (
+        shape.size_m[0] if shape.kind == "sphere" else 0.5 * float(np.linalg.norm(shape.size_m))
+    )
     modified = infeasible = collisions = flown = 0
     min_d = math.inf
     traj = []
@@ -184,11 +275,8 @@ def run_trial(spec: TrialSpec, maps: dict) -> TrialResult:
         nonlocal modified, infeasible
         est = [(obs.position_m, obs.yaw_rad)]
         if spec.method == "lookahead":
-            j = (obs.gate_id + 1) % N_GATES
-            delta, dyaw = sample_perception_noise(extra_rng, cfg.translation_bound_m, cfg.yaw_bound_deg)
-            est.append(
-                perceive_gate(track.positions_m[j], track.yaws_rad[j], state.position_m, state.yaw_rad, delta, dyaw)
-            )
+            second = sim.estimate((obs.gate_id + 1) % n_gates, extra_noise, extra_rng)
+            est.append((second.position_m, second.yaw_rad))
         poses = [
             GatePose.from_yaw(state.position_m + body_to_world(p, state.yaw_rad), state.yaw_rad + float(y))
             for p, y in est
@@ -208,12 +296,14 @@ def run_trial(spec: TrialSpec, maps: dict) -> TrialResult:
         min_d = min(min_d, float(gate_distance_m(local)))
         if flown % 5 == 0:
             traj.append(x.round(3).tolist())
-        # ground truth: the body against the two nearest true gates; a collision ends the trial
-        body.setTransform(fcl.Transform(x))
-        near = np.argsort(np.linalg.norm(track.positions_m - x, axis=1))[:2]
-        if any(in_contact(body, gates[g]) for g in near):
-            collisions += 1
-            return True
+        # ground truth: the body at its real pose at every physics step against the true gates near it;
+        # a collision ends the trial
+        for p, q in zip(res.path_m, quaternion_wxyz_from_xyzw(res.path_quat_xyzw)):
+            body.setTransform(fcl.Transform(q, p))
+            near = np.flatnonzero(np.linalg.norm(track.positions_m - p, axis=1) <= reach_m)
+            if any(in_contact(body, gates[g]) for g in near):
+                collisions += 1
+                return True
         return False
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -222,7 +312,7 @@ def run_trial(spec: TrialSpec, maps: dict) -> TrialResult:
             log.add_metadata("sbc.experiment", {k: str(v) for k, v in asdict(spec).items()})
             steps = fly(sim, log, safe_command if filt is not None else None, after_step)
         log_bytes = log_path.read_bytes()
-    total = spec.laps * N_GATES
+    total = spec.laps * n_gates
     return TrialResult(
         spec=spec,
         safe=collisions == 0,
@@ -239,6 +329,9 @@ def run_trial(spec: TrialSpec, maps: dict) -> TrialResult:
         gates_m=track.positions_m.round(3).tolist(),
         log_name=f"{spec.name}.mcap",
         log_bytes=log_bytes,
+        outside_bounds_estimates=sim.outside_bounds,
+        estimates=sim.noise.estimates,
+        wall_s=time.perf_counter() - wall0,
     )
 
 
@@ -251,12 +344,14 @@ def trial_specs(cfg: ExperimentConfig) -> list[TrialSpec]:
         radius_m=cfg.radius_m,
         alpha_mps=cfg.alpha_mps,
         body_radius_m=cfg.body_radius_m,
+        **{k: getattr(cfg, k) for k in _SIM_FIELDS},
     )
+    noise_sweep = cfg.sweep is not None and cfg.sweep[0] in NOISE_SWEEPS
     out = []
     for li, level in enumerate(cfg.levels_m):
         for t in range(cfg.tracks):
             for m in cfg.all_methods:
-                if cfg.sweep is None or m == "nominal":
+                if cfg.sweep is None or (m == "nominal" and not noise_sweep):
                     out.append(TrialSpec(level, li, t, m, **base))
                 else:
                     name, values = cfg.sweep
@@ -278,6 +373,18 @@ def run_trials(specs, maps, jobs: int = 1, dask_address: str | None = None, prog
 # ----------------------------------------------------------------------------- results
 
 
+def wilson_interval(successes: int, trials: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score interval of a binomial rate: ``(p + z^2/2n -+ z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n)``."""
+    if trials <= 0:
+        return (0.0, 1.0)
+    p = successes / trials
+    z2 = z * z
+    centre = p + z2 / (2 * trials)
+    half = z * math.sqrt(p * (1 - p) / trials + z2 / (4 * trials * trials))
+    den = 1 + z2 / trials
+    return (max(0.0, (centre - half) / den), min(1.0, (centre + half) / den))
+
+
 def aggregate(results: list[TrialResult]) -> list[dict]:
     """Per (level, method, sweep value): trials, safety rate, mean success, min-distance quartiles."""
     groups: dict = {}
@@ -289,13 +396,18 @@ def aggregate(results: list[TrialResult]) -> list[dict]:
         groups.items(), key=lambda kv: (kv[0][0], METHODS.index(kv[0][1]), kv[0][2] or 0)
     ):
         md = np.array([r.min_distance_m for r in rs])
+        safe = sum(r.safe for r in rs)
         rows.append(
             {
                 "level_m": level,
                 "method": method,
                 "sweep_value": sv,
                 "trials": len(rs),
-                "safety_rate_percent": 100.0 * float(np.mean([r.safe for r in rs])),
+                "safety_rate_percent": 100.0 * safe / len(rs),
+                "safety_ci95_percent": [100.0 * v for v in wilson_interval(safe, len(rs))],
+                "outside_bounds_percent": float(
+                    100 * sum(r.outside_bounds_estimates for r in rs) / max(1, sum(r.estimates for r in rs))
+                ),
                 "success_percent": float(np.mean([r.success_percent for r in rs])),
                 "min_distance_median_m": float(np.median(md)),
                 "min_distance_quartiles_m": [float(np.quantile(md, 0.25)), float(np.quantile(md, 0.75))],

@@ -172,8 +172,9 @@ class SimConfig:
     stop_on_collision: bool = False
     #: "first-order" or "rotorpy" (sim/dynamics.py); rotorpy's vehicle and physics rate
     dynamics: str = "first-order"
-    vehicle: str = "hummingbird"
+    vehicle: str = "crazyflie"
     physics_hz: float = 100.0
+    accel_limit_mps2: float | None = 8.0
     #: perception errors (sim/noise.py): model, correlation time, outlier rate and size
     noise_model: str = "uniform"
     noise_corr_s: float = 0.0
