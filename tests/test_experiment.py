@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -209,3 +210,89 @@ def test_bad_options_cli(tmp_path, args):
     assert res.exit_code != 0
     assert "Traceback" not in res.output
     assert "error" in res.output.lower()
+
+
+# ----------------------------------------------------------------------------- issue 16: dynamics, tracks, noise
+
+
+def test_noise_sweeps_run_every_method_at_every_value():
+    cfg = ExperimentConfig(
+        tracks=1, laps=1, levels_m=(0.0,), methods=("nominal", "sbc"), sweep=("bound_violations", (0.0, 0.2))
+    )
+    specs = trial_specs(cfg)
+    assert [(s.method, s.bound_violations) for s in specs] == [
+        ("nominal", 0.0),
+        ("nominal", 0.2),
+        ("sbc", 0.0),
+        ("sbc", 0.2),
+    ]
+
+
+def test_outliers_are_counted_and_reported(maps):
+    r = run_trial(spec(bound_violations=0.3, bound_excess=1.0), maps)
+    assert r.estimates == r.steps and abs(r.outside_bounds_estimates / r.estimates - 0.3) < 0.1
+    rows = aggregate([r])
+    assert rows[0]["outside_bounds_percent"] == pytest.approx(100 * r.outside_bounds_estimates / r.estimates)
+    lo, hi = rows[0]["safety_ci95_percent"]
+    assert 0 <= lo <= rows[0]["safety_rate_percent"] <= hi <= 100
+
+
+def test_wilson_interval_closed_forms():
+    from sbc_cli.sim.experiment import wilson_interval
+
+    # n = 10, k = 10: (1 / (1 + z^2/10), 1)
+    z2 = 1.959963984540054**2
+    assert wilson_interval(10, 10) == pytest.approx((1 / (1 + z2 / 10), 1.0))
+    lo, hi = wilson_interval(5, 10)
+    assert lo == pytest.approx(1 - hi) and lo == pytest.approx(0.2366, abs=1e-4)
+
+
+@pytest.mark.parametrize(
+    "args, flag",
+    [
+        (["--dynamics", "mujoco"], "--dynamics"),
+        (["--track", "spiral"], "--track"),
+        (["--policy", "greedy"], "--policy"),
+        (["--noise", "gauss"], "--noise"),
+        (["--bound-violations", "1.5"], "--bound-violations"),
+        (["--bound-excess", "0"], "--bound-excess"),
+        (["--noise-corr-s", "-1"], "--noise-corr-s"),
+        (["--dynamics", "rotorpy", "--physics-hz", "20"], "--physics-hz"),
+        (["--control-hz", "0.1"], "--control-hz"),
+        (["--accel-limit", "0.1"], "--accel-limit"),
+        (["--body", "box:1,1"], "--body"),
+    ],
+)
+def test_bad_issue16_options_name_their_flag(tmp_path, args, flag):
+    res = runner.invoke(app, ["experiment", "--quick", "-o", str(tmp_path / "o"), *args])
+    assert res.exit_code != 0 and "Traceback" not in res.output
+    assert flag in res.output and len(res.output.strip().splitlines()) == 1, res.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_missing_rotorpy_is_one_line_before_any_work(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "rotorpy.vehicles.multirotor", None)
+    res = runner.invoke(app, ["experiment", "--quick", "--dynamics", "rotorpy", "-o", str(tmp_path / "o")])
+    assert res.exit_code != 0 and "pip install 'sbc-cli[sim]'" in res.output
+    assert len(res.output.strip().splitlines()) == 1 and not (tmp_path / "o").exists()
+
+
+@pytest.mark.rotorpy
+def test_tiny_rotorpy_experiment_end_to_end(maps, tmp_path):
+    """One rotorpy trial through the filter on the dense track: flown, logged, replayable.
+
+    (Equality across executors is tested on the first-order drone above; rotorpy draws no noise.)
+    """
+    pytest.importorskip("rotorpy")
+    from sbc_cli.logs import read_log
+
+    serial = run_trial(spec(method="sbc-uncertainty", dynamics="rotorpy", track="dense"), maps)
+    assert serial.steps > 20 and serial.modified_steps > 0
+    p = tmp_path / serial.log_name
+    p.write_bytes(serial.log_bytes)
+    flight = read_log(p)
+    # the logged attitude is the quadrotor's: it tilts (not yaw only) while it accelerates
+    q = flight.pose_quat_xyzw
+    assert np.abs(q[:, :2]).max() > 0.01 and len(flight.cmd_time_ns) == serial.steps

@@ -157,7 +157,9 @@ def test_simulator_step_api_flies_the_laps():
 
 def test_simulator_detects_collisions():
     # start in line with the left post of gate 0 and fly straight at it
-    track = Track(np.array([[5.0, 0.0, 2.5]] * 8), np.zeros(8), np.array([2.0, (GATE_OUTER_M + GATE_OPENING_M) / 4, 2.5]))
+    track = Track(
+        np.array([[5.0, 0.0, 2.5]] * 8), np.zeros(8), np.array([2.0, (GATE_OUTER_M + GATE_OPENING_M) / 4, 2.5])
+    )
     sim = Simulator(
         track,
         SimConfig(laps=1, start_distance_m=3.0, process_noise_mps=0.0, stop_on_collision=True),

@@ -637,6 +637,35 @@ def experiment_cmd(
     gamma: Gamma = GAMMA,
     radius_m: RadiusM = RADIUS_M,
     alpha_mps: AlphaMps = ALPHA_MPS,
+    # --- issue 16: dynamics, tracks, policies, perception errors (one block) ---
+    dynamics: Annotated[
+        str, typer.Option("--dynamics", help="first-order (fast) or rotorpy (a quadrotor; needs the sim extra).")
+    ] = "first-order",
+    vehicle: Annotated[str, typer.Option("--vehicle", help="rotorpy vehicle: crazyflie or hummingbird.")] = "crazyflie",
+    physics_hz: Annotated[float, typer.Option("--physics-hz", help="rotorpy physics rate (Hz, >= 100).")] = 100.0,
+    control_hz: Annotated[float, typer.Option("--control-hz", help="Policy, perception and filter rate (Hz).")] = 20.0,
+    accel_limit: Annotated[
+        float,
+        typer.Option("--accel-limit", help="rotorpy velocity loop's horizontal acceleration limit (m/s^2; 0: none)."),
+    ] = 8.0,
+    track: Annotated[str, typer.Option("--track", help="loop, sharp, pole or dense (docs/experiment.md).")] = "loop",
+    policy: Annotated[str, typer.Option("--policy", help="Nominal policy: pursuit or corner.")] = "pursuit",
+    noise: Annotated[str, typer.Option("--noise", help="Perception errors: uniform (gate axes) or spherical.")] = (
+        "uniform"
+    ),
+    noise_corr_s: Annotated[
+        float, typer.Option("--noise-corr-s", help="Correlation time of the errors (s; 0: independent draws).")
+    ] = 0.0,
+    bound_violations: Annotated[
+        float, typer.Option("--bound-violations", help="Fraction of estimates beyond the assumed bounds.")
+    ] = 0.0,
+    bound_excess: Annotated[
+        float, typer.Option("--bound-excess", help="How far beyond: up to this fraction of the bound.")
+    ] = 0.5,
+    body: Annotated[
+        str | None, typer.Option("--body", help="Collision body: sphere:R or box:SX,SY,SZ (default sphere:0.25).")
+    ] = None,
+    # --- end of the issue 16 block ---
     force: Annotated[bool, typer.Option("--force", help="Overwrite results in the folder.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the aggregate as JSON.")] = False,
 ):
@@ -656,10 +685,21 @@ def experiment_cmd(
         guards.check_sweep(*sweep_spec)
     if quick:
         tracks, laps, levels = 2, 1, "0,1.5"
+    # --- issue 16 block ---
+    from ..replay.truth import parse_body
+
+    if body is not None:
+        guards.check_all("--body", parse_body(body).size_m)
+    sim_options = dict(
+        dynamics=dynamics, vehicle=vehicle, physics_hz=physics_hz, control_hz=control_hz,
+        accel_limit_mps2=accel_limit if accel_limit > 0 else None, track=track, policy=policy, noise_model=noise,
+        noise_corr_s=noise_corr_s, bound_violations=bound_violations, bound_excess=bound_excess, body=body or "",
+    )  # fmt: skip
+    # --- end of the issue 16 block ---
     cfg = ExperimentConfig(
         tracks=tracks, laps=laps, levels_m=tuple(floats(levels, None, "--levels")),
         methods=tuple(m.strip() for m in methods.split(",") if m.strip()), seed=seed, gamma_per_s=gamma,
-        radius_m=radius_m, alpha_mps=alpha_mps, lookahead=lookahead, sweep=sweep_spec,
+        radius_m=radius_m, alpha_mps=alpha_mps, lookahead=lookahead, sweep=sweep_spec, **sim_options,
     )  # fmt: skip
     with render.progress_bar("trials", err_console, disable=as_json or not err_console.is_terminal, counts=True) as bar:
         task = None

@@ -129,13 +129,28 @@ PARAMETER_FLAGS: dict[str, dict[str, str]] = {
         "radius_m": "--radius-m",
         "alpha_mps": "--alpha-mps",
         "force": "--force",
+        # issue 16: dynamics, tracks, policies, perception errors
+        "dynamics": "--dynamics",
+        "vehicle": "--vehicle",
+        "physics_hz": "--physics-hz",
+        "rate_hz": "--control-hz",
+        "control_hz": "--control-hz",
+        "accel_limit_mps2": "--accel-limit",
+        "track": "--track",
+        "policy": "--policy",
+        "noise": "--noise",
+        "noise_model": "--noise",
+        "noise_corr_s": "--noise-corr-s",
+        "bound_violations": "--bound-violations",
+        "bound_excess": "--bound-excess",
+        "body": "--body",
     },
     "inspect": {},
 }
 
 # snake_case parameters a command's messages also list as values the user types
 # (``--sweep radius_m=0.2,0.3``): replaced only as the error's own parameter
-_ALSO_VALUES = {"experiment": frozenset({"radius_m", "alpha_mps"})}
+_ALSO_VALUES = {"experiment": frozenset({"radius_m", "alpha_mps", "noise_corr_s", "bound_violations", "bound_excess"})}
 
 # a quoted value, not a word: 'x' after a space or bracket (an apostrophe, as in map's, follows a letter)
 _QUOTED = re.compile(r"""((?<!\w)'[^']*'|(?<!\w)"[^"]*")""")

@@ -161,6 +161,12 @@ LIMITS: dict[str, Limit] = {
     "--levels": Limit(library="0 .. 2 m each"),
     "--lookahead": Limit(library="1 or 2"),
     "--sweep": Limit(note="each value in the range of the option it sweeps (--gamma, --radius-m, --alpha-mps)"),
+    "--physics-hz": Limit(library="100 .. 5000 Hz"),
+    "--control-hz": Limit(library="1 .. 1000 Hz"),
+    "--accel-limit": Limit(library="0 (none) or 0.5 .. 100 m/s^2"),
+    "--noise-corr-s": Limit(library="0 .. 10,000 s"),
+    "--bound-violations": Limit(library="0 .. 1"),
+    "--bound-excess": Limit(library="(0, 10], a fraction of the bound"),
 }
 
 #: arrows in one plot-field panel: beyond it matplotlib takes minutes and the figure is a solid smear

@@ -140,6 +140,10 @@ class ExperimentConfig:
         # the simulator's own checks (dynamics, vehicle, noise, policy, rates) and the noise's
         sim = _sim_config(self, self.laps, self.body_radius_m)
         sim.perception_noise()
+        if self.dynamics == "rotorpy":  # a missing rotorpy is refused before any work
+            from .dynamics import vehicle_params
+
+            vehicle_params(self.vehicle)
         if self.sweep is not None and self.sweep[0] in NOISE_SWEEPS:
             for v in self.sweep[1]:
                 _sim_config(replace(self, sweep=None, **{self.sweep[0]: v}), 1, 0.25).perception_noise()

@@ -185,7 +185,7 @@ class SimConfig:
 
     def __post_init__(self):
         if not (1.0 <= self.rate_hz <= 1000.0):
-            raise InputError(f"rate must be between 1 and 1000 Hz, not {self.rate_hz}", parameter="rate_hz")
+            raise InputError(f"rate_hz must be between 1 and 1000 Hz, not {self.rate_hz}", parameter="rate_hz")
         if not (isinstance(self.laps, int) and 1 <= self.laps <= 100):
             raise InputError(f"laps must be a whole number from 1 to 100, not {self.laps}", parameter="laps")
         if self.speed_mps <= 0 or self.tau_s < 0 or self.yaw_tau_s < 0:
@@ -202,6 +202,11 @@ class SimConfig:
                 raise InputError(f"{name} must be one of {', '.join(allowed)}, not {value!r}", parameter=name)
         if self.dynamics == "rotorpy" and not (100.0 <= self.physics_hz <= 5000.0):
             raise InputError(f"physics_hz must be between 100 and 5000, not {self.physics_hz}", parameter="physics_hz")
+        if self.accel_limit_mps2 is not None and not (0.5 <= self.accel_limit_mps2 <= 100.0):
+            raise InputError(
+                f"accel_limit_mps2 must be between 0.5 and 100, not {self.accel_limit_mps2}",
+                parameter="accel_limit_mps2",
+            )
 
     @property
     def dt_ns(self) -> int:
