@@ -220,6 +220,7 @@ class TrialResult:
     duration_s: float
     trajectory_m: list = field(default_factory=list)  # decimated (x, y, z), for the figures
     gates_m: list = field(default_factory=list)
+    gate_yaws_rad: list = field(default_factory=list)
     log_name: str = ""
     log_bytes: bytes = b""
     #: estimates whose error exceeded the assumed bounds (outliers, the spherical model), of all estimates
@@ -331,6 +332,7 @@ def run_trial(spec: TrialSpec, maps: dict) -> TrialResult:
         duration_s=sim.time_s,
         trajectory_m=traj if spec.track_index == 0 else [],
         gates_m=track.positions_m.round(3).tolist(),
+        gate_yaws_rad=track.yaws_rad.round(4).tolist(),
         log_name=f"{spec.name}.mcap",
         log_bytes=log_bytes,
         outside_bounds_estimates=sim.outside_bounds,
@@ -492,7 +494,11 @@ def run_experiment(
         "aggregate": rows,
         "trials": [
             {
-                **{k: v for k, v in asdict(r).items() if k not in ("spec", "log_bytes", "trajectory_m", "gates_m")},
+                **{
+                    k: v
+                    for k, v in asdict(r).items()
+                    if k not in ("spec", "log_bytes", "trajectory_m", "gates_m", "gate_yaws_rad")
+                },
                 **asdict(r.spec),
                 "log": f"logs/{r.log_name}",
             }
