@@ -237,12 +237,24 @@ def test_outliers_are_counted_and_reported(maps):
     assert 0 <= lo <= rows[0]["safety_rate_percent"] <= hi <= 100
 
 
+def test_a_noise_sweep_writes_its_curve(tmp_path):
+    cfg = ExperimentConfig(
+        tracks=1, laps=1, levels_m=(0.0,), methods=("nominal",), sweep=("bound_violations", (0.0, 0.5))
+    )
+    summary = run_experiment(cfg, tmp_path / "nv", jobs=1)
+    assert {"sweep.png", "sweep.pdf"} <= set(summary["figures"])
+    rows = summary["aggregate"]
+    assert [r["sweep_value"] for r in rows] == [0.0, 0.5] and rows[0]["outside_bounds_percent"] == 0.0
+    assert rows[1]["outside_bounds_percent"] > 20
+
+
 def test_wilson_interval_closed_forms():
     from sbc_cli.sim.experiment import wilson_interval
 
     # n = 10, k = 10: (1 / (1 + z^2/10), 1)
     z2 = 1.959963984540054**2
     assert wilson_interval(10, 10) == pytest.approx((1 / (1 + z2 / 10), 1.0))
+    assert wilson_interval(0, 6)[0] == 0.0 and wilson_interval(6, 6)[1] == 1.0
     lo, hi = wilson_interval(5, 10)
     assert lo == pytest.approx(1 - hi) and lo == pytest.approx(0.2366, abs=1e-4)
 

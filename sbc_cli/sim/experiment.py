@@ -388,7 +388,10 @@ def wilson_interval(successes: int, trials: int, z: float = 1.959963984540054) -
     centre = p + z2 / (2 * trials)
     half = z * math.sqrt(p * (1 - p) / trials + z2 / (4 * trials * trials))
     den = 1 + z2 / trials
-    return (max(0.0, (centre - half) / den), min(1.0, (centre + half) / den))
+    # at 0 and n successes the formula's end is exactly 0 (1) in real arithmetic
+    lo = 0.0 if successes == 0 else max(0.0, (centre - half) / den)
+    hi = 1.0 if successes == trials else min(1.0, (centre + half) / den)
+    return (lo, hi)
 
 
 def aggregate(results: list[TrialResult]) -> list[dict]:

@@ -90,7 +90,7 @@ def _safety_success(plt, cfg, rows):
             if key == "safety_rate_percent":
                 lo = [g[key] - g["safety_ci95_percent"][0] if g else 0 for g in got]
                 hi = [g["safety_ci95_percent"][1] - g[key] if g else 0 for g in got]
-                err = [lo, hi]
+                err = np.clip([lo, hi], 0.0, None)  # at 0 % or 100 % the interval's end is the rate, +- rounding
             ax.bar(x, vals, w, label=m, color=COLORS[m], yerr=err, capsize=2, error_kw={"lw": 0.8})
         ax.set_xticks(np.arange(len(levels)), [f"{lv:g}" for lv in levels])
         ax.set_xlabel("difficulty: largest offset between consecutive gates (m)")
@@ -209,9 +209,8 @@ def _sweep(plt, cfg, results):
         style = (
             {"ls": "--"} if m == "nominal" and name not in ("noise_corr_s", "bound_violations", "bound_excess") else {}
         )
-        axes[0].errorbar(
-            x, rate, yerr=[rate - ci[:, 0], ci[:, 1] - rate], marker="o", capsize=3, color=COLORS[m], label=m, **style
-        )
+        err = np.clip([rate - ci[:, 0], ci[:, 1] - rate], 0.0, None)  # +- rounding at 0 % and 100 %
+        axes[0].errorbar(x, rate, yerr=err, marker="o", capsize=3, color=COLORS[m], label=m, **style)
         success = [np.mean([r.success_percent for r in rs]) if rs else np.nan for rs in rs_by_v]
         axes[1].plot(x, success, marker="o", color=COLORS[m], label=m, **style)
     for ax, ylabel in zip(axes, ("trials with a collision (%)", "gates flown through (%)")):
