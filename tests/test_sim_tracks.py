@@ -32,7 +32,10 @@ def test_sharp_track_turns_90_degrees_between_close_gates():
     np.testing.assert_allclose(c[2:4], math.sqrt(8), rtol=1e-12)  # 9,0 -> 11,2 -> 9,4
     # the course turns by 90 degrees over the two short chords, each a 45-degree turn at a gate
     assert _turns_deg(t)[2] == pytest.approx(90.0) and _turns_deg(t)[1] == pytest.approx(45.0)
-    assert t.kind == "sharp" and t.start_m is None
+    assert t.kind == "sharp"
+    # the start: on gate 0's normal, half-way back to the last gate (3 m back would be beside it)
+    local = to_gate_frame(t.start_m, t.positions_m[0], t.yaws_rad[0])
+    np.testing.assert_allclose(local, [-c[-1] / 2, 0.0, 0.0], atol=1e-12)
 
 
 @settings(max_examples=30, deadline=None)

@@ -14,6 +14,9 @@
 * ``dense`` (:func:`dense_track`): 8 gates on a circle 1.5 to 3 m apart (chords drawn uniformly
   in :data:`DENSE_SPACING_M` and placed exactly), so the gate after next is close.
 
+The drone starts on gate 0's normal, 3 m before it (``SimConfig.start_distance_m``), on the
+``sharp`` and ``dense`` tracks at most half-way back to the last gate.
+
 Every gate faces along the track: its +x axis (the normal of its opening) points from the
 previous gate towards the next one, in the horizontal plane. Offsets of the difficulty
 level move every track's gates the same way (radially / laterally and vertically).
@@ -153,7 +156,17 @@ def sharp_track(difficulty_m: float, rng: np.random.Generator | int | None = Non
     yaws = _facing(positions)
     lateral = np.column_stack([-np.sin(yaws), np.cos(yaws), np.zeros(len(yaws))])
     positions = _offset(positions, lateral, difficulty_m, rng)
-    return Track(positions, _facing(positions), kind="sharp")
+    yaws = _facing(positions)
+    return Track(positions, yaws, _start_before_gate_0(positions, yaws), kind="sharp")
+
+
+def _start_before_gate_0(positions: np.ndarray, yaws: np.ndarray, distance_m: float = 3.0) -> np.ndarray:
+    """A start on gate 0's normal, ``distance_m`` before it but at most half-way back to the last gate.
+
+    On a tight track 3 m back can be inside the last gate's frame, which no method sees.
+    """
+    back = min(distance_m, 0.5 * float(np.linalg.norm(positions[0] - positions[-1])))
+    return positions[0] - back * np.array([math.cos(yaws[0]), math.sin(yaws[0]), 0.0])
 
 
 def pole_track(difficulty_m: float, rng: np.random.Generator | int | None = None) -> Track:
@@ -193,7 +206,8 @@ def dense_track(difficulty_m: float, rng: np.random.Generator | int | None = Non
     positions = r * radial
     positions[:, 2] = BASE_HEIGHT_M
     positions = _offset(positions, radial, difficulty_m, rng)
-    return Track(positions, _facing(positions), kind="dense")
+    yaws = _facing(positions)
+    return Track(positions, yaws, _start_before_gate_0(positions, yaws), kind="dense")
 
 
 _MAKERS = {"loop": make_track, "sharp": sharp_track, "pole": pole_track, "dense": dense_track}
