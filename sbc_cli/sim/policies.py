@@ -6,7 +6,8 @@ y left, z up), and return a velocity command in that frame:
 * ``pursuit`` (:func:`pursuit_policy`): fly at ``speed_mps`` towards the point ``lead_m`` past
   the perceived gate centre along its normal, so the crossing is straight and central.
 * ``corner`` (:func:`corner_policy`): a minimum-time-ish racing line: faster (``speed_mps``
-  times :data:`CORNER_SPEED_FACTOR`), aimed at the point of the opening nearest to the drone,
+  times :data:`CORNER_SPEED_FACTOR`, 4.8 m/s by default: just inside the filter's speed bound
+  ``alpha`` of 5 m/s, so that the filter's changes are the barrier's, not the speed clamp's), aimed at the point of the opening nearest to the drone,
   only :data:`CORNER_MARGIN_M` inside the opening's edge (so it cuts across the gate's corner on
   the side it comes from), with a short lead (:data:`CORNER_LEAD_M`) past the plane. The shortest
   line through the opening at constant speed, with a margin smaller than the body plus the
@@ -34,7 +35,7 @@ __all__ = [
 POLICIES = ("pursuit", "corner")
 CORNER_MARGIN_M = 0.35
 CORNER_LEAD_M = 0.5
-CORNER_SPEED_FACTOR = 1.5
+CORNER_SPEED_FACTOR = 1.2
 
 
 def pursuit_policy(gate_position_m, gate_yaw_rad, speed_mps: float, lead_m: float) -> np.ndarray:
