@@ -7,11 +7,12 @@ y left, z up), and return a velocity command in that frame:
   the perceived gate centre along its normal, so the crossing is straight and central.
 * ``corner`` (:func:`corner_policy`): a minimum-time-ish racing line: faster (``speed_mps``
   times :data:`CORNER_SPEED_FACTOR`, 4.8 m/s by default: just inside the filter's speed bound
-  ``alpha`` of 5 m/s, so that the filter's changes are the barrier's, not the speed clamp's), aimed at the point of the opening nearest to the drone,
-  only :data:`CORNER_MARGIN_M` inside the opening's edge (so it cuts across the gate's corner on
-  the side it comes from), with a short lead (:data:`CORNER_LEAD_M`) past the plane. The shortest
-  line through the opening at constant speed, with a margin smaller than the body plus the
-  perception error: left alone it clips frames, so the filter has work at every difficulty.
+  ``alpha`` of 5 m/s, so that the filter's changes are the barrier's, not the speed clamp's),
+  aimed at the point of the opening nearest to the drone, only :data:`CORNER_MARGIN_M` inside
+  the opening's edge (so it cuts across the gate's corner on the side it comes from), with a
+  short lead (:data:`CORNER_LEAD_M`) past the plane. The shortest line through the opening at
+  constant speed, with a margin smaller than the body plus the perception error: left alone it
+  clips frames, so the filter has work at every difficulty.
 """
 
 from __future__ import annotations
