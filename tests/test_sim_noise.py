@@ -78,13 +78,27 @@ def test_independent_draws_are_the_original_model_bit_for_bit():
 
 @pytest.mark.parametrize("corr_s", [0.0, 1.0])
 def test_the_bound_violation_rate_and_size_are_as_requested(corr_s):
-    p, excess, n = 0.1, 0.5, 20_000
-    noise = PerceptionNoise("uniform", (0.25, 0.25, 0.15), 8.0, 0.05, corr_s, p, excess)
+    p, excess, n, dt = 0.1, 0.5, 40_000, 0.05
+    noise = PerceptionNoise("uniform", (0.25, 0.25, 0.15), 8.0, dt, corr_s, p, excess)
     e = _series(noise, n, seed=1)
     out = np.abs(e).max(axis=1) > 1.0
     assert noise.outliers == out.sum()
-    # binomial: within 4 standard deviations of p
-    assert abs(out.mean() - p) <= 4 * math.sqrt(p * (1 - p) / n)
+    # within 4 standard deviations of p: binomial, inflated by (1 + lam) / (1 - lam) for the
+    # episodes' two-state chain (lam = 1 - enter - leave, its second eigenvalue)
+    inflation = 1.0
+    if corr_s:
+        leave = 1 - math.exp(-dt / corr_s)
+        lam = 1 - leave - leave * p / (1 - p)
+        inflation = (1 + lam) / (1 - lam)
+        # episodes last corr_s on average (a geometric number of steps, mean 1 / leave)
+        starts = np.flatnonzero(np.diff(out.astype(int)) == 1)
+        ends = np.flatnonzero(np.diff(out.astype(int)) == -1)
+        lengths = ends[ends > starts[0]][: len(starts) - 1] - starts[: len(starts) - 1]
+        assert lengths.mean() * dt == pytest.approx(dt / leave, rel=0.15)
+        # an outlier is held through its episode
+        inside = np.flatnonzero(out[1:] & out[:-1])
+        assert np.array_equal(e[inside], e[inside + 1])
+    assert abs(out.mean() - p) <= 4 * math.sqrt(p * (1 - p) / n * inflation)
     # every component of an outlier is beyond its bound by at most the excess
     assert np.all((np.abs(e[out]) > 1.0) & (np.abs(e[out]) <= 1.0 + excess))
     assert np.all(np.abs(e[~out]) <= 1.0)

@@ -23,10 +23,14 @@ How ``e`` evolves from one control step to the next:
   ``exp(-n^2 dt / tau)``, so the autocorrelation of each component at lag ``t`` is
   ``sum_{n odd} (96 / (pi^4 n^4)) exp(-n^2 t / tau)`` (:func:`walk_autocorrelation`): 98.6 %
   of it decays with time constant exactly ``tau``.
-* ``violation_rate = p > 0``: at each step, independently with probability ``p``, the estimate
-  is an outlier: every component is ``sign * (1 + excess * U(0, 1])``, beyond its bound by up to
-  ``excess`` of it (the walk underneath goes on). So a fraction ``p`` of the estimates violate
-  the assumed bounds, by up to ``excess`` times the bound.
+* ``violation_rate = p > 0``: a fraction ``p`` of the estimates are outliers: every component is
+  ``sign * (1 + excess * U(0, 1])``, beyond its bound by up to ``excess`` of it (the walk
+  underneath goes on). With ``corr_s == 0`` each estimate is an outlier independently with
+  probability ``p``. With ``corr_s = tau > 0`` outliers come in episodes (a misdetection that
+  persists): a two-state Markov chain leaves an episode with probability ``1 - exp(-dt/tau)``
+  per step (mean length ``tau``) and enters one with probability ``q_leave p / (1 - p)``, so
+  its stationary fraction is exactly ``p`` (a new gate starts in that law); the outlier drawn at
+  an episode's start is held.
 
 A new gate (one not estimated at the previous step) starts from a fresh uniform draw.
 """
@@ -148,6 +152,13 @@ class PerceptionNoise:
         self.spherical = spherical
         self._sigma = walk_sigma(dt_s, corr_s) if corr_s > 0 else 0.0
         self._walks: dict[int, tuple[int, np.ndarray]] = {}  # gate id -> (step, unit error)
+        # outlier episodes: gate id -> (step, the held outlier or None outside an episode)
+        self._episodes: dict[int, tuple[int, np.ndarray | None]] = {}
+        self._leave = 1.0 - math.exp(-dt_s / corr_s) if corr_s > 0 else 1.0
+        if violation_rate >= 1.0:
+            self._leave = 0.0  # every estimate an outlier: no episode ends
+        p = min(violation_rate, 1.0 - 1e-12)
+        self._enter = min(1.0, self._leave * p / (1.0 - p))
         self.estimates = 0
         self.outliers = 0
 
@@ -163,11 +174,30 @@ class PerceptionNoise:
             self._walks = {k: v for k, v in self._walks.items() if v[0] >= step - 1}
             self._walks[key] = (step, e)
         self.estimates += 1
-        if self.violation_rate > 0 and rng.random() < self.violation_rate:
-            self.outliers += 1
-            sign = np.where(e < 0, -1.0, 1.0)
-            return sign * (1.0 + self.excess * (1.0 - rng.random(4)))  # (0, 1]: strictly outside
-        return e
+        if self.violation_rate <= 0:
+            return e
+        if self.corr_s <= 0:
+            if rng.random() < self.violation_rate:
+                self.outliers += 1
+                return self._outlier(rng, e)
+            return e
+        held = self._episodes.get(key)
+        if held is None or held[0] != step - 1:  # a gate not seen last step: the stationary law, p
+            out = self._outlier(rng, e) if rng.random() < self.violation_rate else None
+        elif held[1] is not None:  # in an episode: it goes on unless it ends now
+            out = held[1] if rng.random() >= self._leave else None
+        else:
+            out = self._outlier(rng, e) if rng.random() < self._enter else None
+        self._episodes = {k: v for k, v in self._episodes.items() if v[0] >= step - 1}
+        self._episodes[key] = (step, out)
+        if out is None:
+            return e
+        self.outliers += 1
+        return out
+
+    def _outlier(self, rng: np.random.Generator, e: np.ndarray) -> np.ndarray:
+        sign = np.where(e < 0, -1.0, 1.0)
+        return sign * (1.0 + self.excess * (1.0 - rng.random(4)))  # (0, 1]: strictly outside
 
     def sample(
         self, rng: np.random.Generator, key: int, step: int, gate_position_m, gate_yaw_rad: float, drone_position_m
