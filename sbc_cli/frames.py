@@ -28,6 +28,8 @@ __all__ = [
     "quaternion_wxyz_from_yaw",
     "quaternion_xyzw_from_yaw",
     "concatenate_quaternions",
+    "conjugate_quaternions",
+    "slerp_quaternions",
     "matrix_from_rpy",
     "matrix_from_axis_angle",
     "rotate_z",
@@ -127,6 +129,36 @@ def concatenate_quaternions(q1_wxyz, q2_wxyz) -> np.ndarray:
         ],
         axis=-1,
     )
+
+
+def conjugate_quaternions(q_wxyz) -> np.ndarray:
+    """q* = (w, -x, -y, -z) (..., 4) of wxyz quaternions (..., 4): the inverse rotation of a unit q."""
+    q = np.array(q_wxyz, dtype=float)
+    q[..., 1:] *= -1.0
+    return q
+
+
+def slerp_quaternions(q0_wxyz, q1_wxyz, s) -> np.ndarray:
+    """q(s) = q0 (q0* q1)^s (..., 4): spherical linear interpolation of unit quaternions (..., 4) at s (...).
+
+    Along the shorter arc (q1 is negated when q0 . q1 < 0, the same rotation); s = 0 gives q0,
+    s = 1 gives +-q1. Nearly equal rotations (angle below 1e-6 rad) are interpolated linearly
+    and renormalised, where the sine formula loses its digits. Batch axes broadcast.
+    """
+    q0 = np.asarray(q0_wxyz, dtype=float)
+    q1 = np.asarray(q1_wxyz, dtype=float)
+    s = np.asarray(s, dtype=float)[..., None]
+    dot = np.einsum("...k,...k->...", q0, q1)[..., None]
+    q1 = np.where(dot < 0.0, -q1, q1)
+    dot = np.minimum(np.abs(dot), 1.0)
+    theta = np.arccos(dot)  # half the rotation angle between them
+    sin_theta = np.sin(theta)
+    small = sin_theta < 1e-6
+    safe = np.where(small, 1.0, sin_theta)
+    w0 = np.where(small, 1.0 - s, np.sin((1.0 - s) * theta) / safe)
+    w1 = np.where(small, s, np.sin(s * theta) / safe)
+    out = w0 * q0 + w1 * q1
+    return out / np.sqrt(np.einsum("...k,...k->...", out, out))[..., None]
 
 
 def matrix_from_rpy(rpy_rad) -> np.ndarray:

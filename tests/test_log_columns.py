@@ -43,7 +43,7 @@ from sbc_cli.logs import columns as column_reader
 NS = 10**9
 T0 = 1_700_000_000 * NS
 DT = 20_000_000
-POSE, CMD, GATE, TRUTH = DEFAULT_TOPICS
+POSE, CMD, GATE, TRUTH = DEFAULT_TOPICS[:4]
 EXTRA = "/sbc/diagnostics"  # a JSON topic read_log does not read
 FOREIGN = "/extra/foreign"  # a topic with a schema this module does not know
 SCHEMA = {

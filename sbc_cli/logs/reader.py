@@ -26,6 +26,7 @@ quaternions are ``(x, y, z, w)``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Iterable, Iterator
@@ -34,11 +35,13 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ..errors import LogError
+from ..errors import InputError, LogError
 from .columns import cdr_rows, cdr_standard, json_fields, json_rows
 from .rows import ROW_WIDTH, command_row, gate_row, pose_row, truth_rows
 from .scan import MessageBatch, Scan, first_seen, report_problems, summary_message_counts
 from .schemas import BOUNDS_METADATA, ROLE_TYPES, canonical_type
+from .tf_flight import apply_tf
+from .tf_messages import TfCollector
 from .types import DEFAULT_TOPICS, ChannelInfo, FlightLog, LogMessage, LogTopics
 
 __all__ = ["iter_log_messages", "read_log"]
@@ -257,6 +260,7 @@ class _Route(NamedTuple):
     role: str | None
     kind: str | None = None  # the canonical type name
     decode: Any = None  # the channel's decoder
+    tf: Any = None  # how the channel feeds the TF tree (tf_messages), if it does
 
 
 def _fmt_ns(ns: int) -> str:
@@ -266,8 +270,9 @@ def _fmt_ns(ns: int) -> str:
 class _LogReader:
     """One :func:`read_log`: a :class:`Scan` of the file, routed topic by topic."""
 
-    def __init__(self, path: Path, topics: LogTopics, strict: bool, fast: bool):
-        self.path, self.topics, self.strict = path, topics, strict
+    def __init__(self, path: Path, topics: LogTopics, strict: bool, fast: bool, max_age_s: float = 0.25):
+        self.path, self.topics, self.strict, self.max_age_s = path, topics, strict, max_age_s
+        self.tf = TfCollector(topics.tf_topics, topics.time_source, fast)
         self.scan = Scan(path, fast=fast)
         self.decoders = _Decoders(self.scan)
         self.hints = summary_message_counts(path)
@@ -275,7 +280,9 @@ class _LogReader:
             self.file_size = path.stat().st_size
         except OSError:
             self.file_size = 0
-        self.roles = {"pose": topics.pose, "command": topics.command}
+        self.roles = (
+            {"command": topics.command} if topics.pose_frame else {"pose": topics.pose, "command": topics.command}
+        )
         if topics.gate:
             self.roles["gate"] = topics.gate
         if topics.truth:
@@ -322,7 +329,8 @@ class _LogReader:
             acc = self.per_topic[topic] = _Topic(topic, role, capacity)
         role = acc.role
         if role is None:
-            route = _Route(acc, None)
+            info = self.scan.channel_info(channel_id)
+            route = _Route(acc, None, tf=self.tf.channel(info, self.decoders.decoder(channel_id)))
         else:
             route = _Route(acc, role, self._check(channel_id, topic, role), self.decoders.decoder(channel_id))
         self.routes[channel_id] = route
@@ -396,6 +404,8 @@ class _LogReader:
             acc = route.topic
             acc.count += 1
             if route.role is None:
+                if route.tf is not None:
+                    self.tf.add_message(route.tf, data, log_time)
                 continue
             # time order is checked on every message, readable or not
             previous = acc.last_time
@@ -447,6 +457,8 @@ class _LogReader:
             route.topic.count += len(sel)
             if route.role is not None:
                 self._read_channel(batch, route, sel)
+            elif route.tf is not None:
+                self.tf.add_batch(route.tf, batch.buf, batch.start[sel], batch.end[sel], batch.log_time[sel])
         return True
 
     def _read_channel(self, batch: MessageBatch, route: _Route, sel: np.ndarray) -> None:
@@ -535,6 +547,8 @@ class _LogReader:
         damage = "; ".join(self.scan.warnings())
         damage = f"; the file is damaged: {damage}" if damage else ""
         for role in ("pose", "command", "gate"):
+            if role == "gate" and topics.gate_frames:
+                continue  # the gates may all be TF frames
             if role in roles and roles[role] not in counts:
                 listed = ", ".join(sorted(counts)) or "none"
                 what = "velocity commands" if role == "command" else f"{role} messages"
@@ -556,7 +570,7 @@ class _LogReader:
         if self.strict and problems:
             raise LogError("; ".join(problems), path)
 
-        pose, cmd = rows["pose"], rows["command"]
+        pose, cmd = rows.get("pose", np.empty((0, 7))), rows["command"]
         gate = rows.get("gate", np.empty((0, 12)))
         truth = rows.get("truth", np.empty((0, 8)))
         metadata = self.scan.metadata
@@ -573,9 +587,9 @@ class _LogReader:
             truth = np.asarray([latest[k] for k in sorted(latest)])
         command_info = self.command_info
         assert command_info is not None
-        return FlightLog(
+        flight = FlightLog(
             path=path,
-            pose_time_ns=np.asarray(times["pose"], dtype=np.int64),
+            pose_time_ns=np.asarray(times.get("pose", []), dtype=np.int64),
             pose_position_m=pose[:, 0:3],
             pose_quat_xyzw=pose[:, 3:7],
             cmd_time_ns=np.asarray(times["command"], dtype=np.int64),
@@ -599,10 +613,23 @@ class _LogReader:
             metadata=metadata,
             warnings=tuple(problems),
         )
+        tree = self.tf.tree(path)
+        for topic, schema in sorted(self.tf.ignored.items()):
+            problems.append(f"TF topic {topic} has type {schema!r}, not tf2_msgs/msg/TFMessage: not read")
+        if self.strict and self.tf.skipped:
+            topic = min(self.tf.skipped)
+            raise LogError(f"skipped {self.tf.skipped[topic]} messages on {topic}: {self.tf.reasons[topic]}", path)
+        flight = dataclasses.replace(flight, warnings=tuple(problems))
+        return apply_tf(flight, tree, topics, frames.get("pose"), self.max_age_s, self.tf.skipped, self.tf.reasons)
 
 
 def read_log(
-    path: str | Path, topics: LogTopics = DEFAULT_TOPICS, *, strict: bool = False, fast: bool = True
+    path: str | Path,
+    topics: LogTopics = DEFAULT_TOPICS,
+    *,
+    strict: bool = False,
+    fast: bool = True,
+    max_age_s: float = 0.25,
 ) -> FlightLog:
     """Read a flight log into whole arrays.
 
@@ -618,6 +645,12 @@ def read_log(
     fast : bool
         Read with the compiled column reader where it applies (False: every message with
         the reference reader; the same result, slower; for testing).
+    max_age_s : float
+        The staleness limit of TF lookups (:mod:`.tf`; the replay passes its own).
+
+    TF trees (``/tf``, ``/tf_static``, Foxglove FrameTransforms) are read whenever the log has
+    them, and applied as :mod:`.tf_flight` says (``topics.pose_frame``, ``gate_frames``,
+    ``world_frame``; poses in another frame than the world's).
 
     Returns
     -------
@@ -628,7 +661,11 @@ def read_log(
     LogError
         Not an MCAP file; a needed topic is missing (the message lists the topics present);
         a topic has an unknown schema or encoding; the log has no commands; times go
-        backwards on a topic; a chunk declares an absurd decompressed size.
+        backwards on a topic; a chunk declares an absurd decompressed size; a TF cycle, a
+        frame with two parents, a frame missing from the tree (the message names the frames).
     """
+    max_age_s = float(max_age_s)
+    if not (math.isfinite(max_age_s) and max_age_s > 0):
+        raise InputError(f"max_age_s must be > 0, got {max_age_s}", parameter="max_age_s")
     path = Path(path)
-    return _LogReader(path, topics, strict, fast).read()
+    return _LogReader(path, topics, strict, fast, max_age_s).read()

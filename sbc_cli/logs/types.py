@@ -26,12 +26,25 @@ class LogWarning(UserWarning):
 
 
 class LogTopics(NamedTuple):
-    """Topics :func:`read_log` reads. ``gate`` or ``truth`` set to None is not read."""
+    """Topics :func:`read_log` reads. ``gate`` or ``truth`` set to None is not read.
+
+    TF (:mod:`sbc_cli.logs.tf`): ``pose_frame`` set, the drone pose is the transform
+    world -> ``pose_frame`` at the command times (``pose`` is not read); ``gate_frames``, a
+    glob of TF frames that are the gates (id: the trailing integer); ``world_frame`` (None:
+    ``world``, else ``map``, else the tree's root); ``tf_topics``, the TFMessage topics
+    (a topic named ``.../tf_static`` is latched).
+    """
 
     pose: str = "/drone/pose"
     command: str = "/policy/cmd"
     gate: str | None = "/perception/gate"
     truth: str | None = "/truth/gates"
+    cmd_field: str | None = None
+    time_source: str = "log"
+    pose_frame: str | None = None
+    gate_frames: str | None = None
+    world_frame: str | None = None
+    tf_topics: tuple[str, ...] = ("/tf", "/tf_static")
 
 
 class OutputTopics(NamedTuple):
@@ -103,6 +116,14 @@ class FlightLog:
     skipped : dict, topic -> messages skipped (non-finite values or undecodable)
     metadata : dict, MCAP metadata records, name -> {key: value}
     warnings : tuple of str, what was not read and why
+    fixed_gate_id : (f,) int64, gates whose pose holds for the whole log (a track file, static
+        TF), empty by default
+    fixed_gate_position_m : (f, 3) float64, world frame
+    fixed_gate_quat_xyzw : (f, 4) float64, gate-to-world rotation
+    fixed_gate_translation_bound_m : (f, 3) float64, error half-widths along the gate's axes
+        (NaN: unknown)
+    fixed_gate_yaw_bound_deg : (f,) float64 (NaN: unknown)
+    gate_map : dict, gate id -> the name of its object's map (``""`` or absent: the default map)
     """
 
     path: Path
@@ -129,6 +150,12 @@ class FlightLog:
     skipped: dict[str, int] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
+    fixed_gate_id: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    fixed_gate_position_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    fixed_gate_quat_xyzw: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    fixed_gate_translation_bound_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    fixed_gate_yaw_bound_deg: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    gate_map: dict[int, str] = field(default_factory=dict)
 
     @property
     def has_truth(self) -> bool:
