@@ -516,6 +516,25 @@ def replay_cmd(
     cmd_topic: Annotated[str, typer.Option("--cmd-topic")] = "/policy/cmd",
     gate_topic: Annotated[str, typer.Option("--gate-topic")] = "/perception/gate",
     truth_topic: Annotated[str, typer.Option("--truth-topic")] = "/truth/gates",
+    # TF trees (issue 13, item 2): list options so that a second value is refused, not kept silently
+    pose_frame: Annotated[
+        list[str] | None,
+        typer.Option("--pose-frame", help="The drone pose is the TF transform world -> this frame (e.g. base_link)."),
+    ] = None,
+    gate_frames: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--gate-frames", help="TF frames that are the gates, a glob (e.g. 'gate_*'; id: trailing integer)."
+        ),
+    ] = None,
+    world_frame: Annotated[
+        list[str] | None,
+        typer.Option("--world-frame", help="TF world frame (default: world, else map, else the tree's root)."),
+    ] = None,
+    time_source: Annotated[
+        list[str] | None,
+        typer.Option("--time", help="Times of TF and stamped messages: 'log' (MCAP log time, default) or 'stamp'."),
+    ] = None,
     cmd_frame: Annotated[
         str | None, typer.Option("--cmd-frame", help="Override the command frame: world or body.")
     ] = None,
@@ -548,7 +567,22 @@ def replay_cmd(
     guards.check_all("--body", shape.size_m if shape else None)
     config = filter_config(gamma, radius_m, alpha_mps, noise_box_mps, noise_ball_mps)
     _check_replay_outputs(logs, map_path, out, report, plot, out_dir, dask)
-    topics = LogTopics(pose=pose_topic, command=cmd_topic, gate=gate_topic or None, truth=truth_topic or None)
+    tf = dict(
+        pose_frame=_once("--pose-frame", pose_frame),
+        gate_frames=_once("--gate-frames", gate_frames),
+        world_frame=_once("--world-frame", world_frame),
+    )
+    time_source = _once("--time", time_source) or "log"
+    if time_source not in ("log", "stamp"):
+        raise InputError(f"--time must be 'log' or 'stamp', got {time_source!r}")
+    topics = LogTopics(
+        pose=pose_topic,
+        command=cmd_topic,
+        gate=gate_topic or None,
+        truth=truth_topic or None,
+        time_source=time_source,
+        **tf,
+    )
     disable = as_json or not err_console.is_terminal
     with render.progress_bar("replaying", err_console, disable=disable, counts=True) as bar:
         task = bar.add_task("replay", total=None)
@@ -559,6 +593,13 @@ def replay_cmd(
             progress=_progress(bar, task),
         )  # fmt: skip
     render.show_replay(reports, console, as_json)
+
+
+def _once(flag: str, values: list[str] | None) -> str | None:
+    """The value of an option that takes one; InputError if it was given more than once."""
+    if values and len(values) > 1:
+        raise InputError(f"{flag} takes one value, given {len(values)} times: {', '.join(map(repr, values))}")
+    return values[0] if values else None
 
 
 def _check_replay_outputs(logs, map_path, out, report, plot, out_dir, dask) -> None:

@@ -97,6 +97,11 @@ PARAMETER_FLAGS: dict[str, dict[str, str]] = {
         "plot_path": "--plot",
         "out_dir": "--out-dir",
         "cmd_frame": "--cmd-frame",
+        # TF (issue 13, item 2)
+        "pose_frame": "--pose-frame",
+        "gate_frames": "--gate-frames",
+        "world_frame": "--world-frame",
+        "time_source": "--time",
         "max_age_s": "--max-age-s",
         "body": "--body",
         "closed_loop": "--closed-loop",

@@ -272,8 +272,8 @@ def cdr_rows(kind: str, role: str, buf, starts, ends):
     n = len(starts)
     if kind == "nav_msgs/msg/Odometry":
         pose, twist, frame, child, _, ok = in_two_threads(C.odometry, buf, starts, ends)
-        if role == "pose":  # header.frame_id: the frame of the pose
-            return pose, C.distinct_strings(buf, frame), ok
+        if role == "pose":
+            return pose, None, ok
         # the twist of an Odometry message is expressed in child_frame_id (or the header's)
         children, child_id = C.distinct_strings(buf, child)
         parents, parent_id = C.distinct_strings(buf, frame)
@@ -288,7 +288,7 @@ def cdr_rows(kind: str, role: str, buf, starts, ends):
     else:  # PoseStamped
         values, frame, _, ok = in_two_threads(C.pose_stamped, buf, starts, ends)
         if role == "pose":
-            return values, C.distinct_strings(buf, frame), ok
+            return values, None, ok
         names, name_id = C.distinct_strings(buf, frame)
         named = [gate_frame(name) for name in names]
         frames = sorted({g[0] for g in named if g})

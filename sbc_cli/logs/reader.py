@@ -41,7 +41,7 @@ from .rows import ROW_WIDTH, command_row, gate_row, pose_row, truth_rows
 from .scan import MessageBatch, Scan, first_seen, report_problems, summary_message_counts
 from .schemas import BOUNDS_METADATA, ROLE_TYPES, canonical_type
 from .tf_flight import apply_tf
-from .tf_messages import TfCollector
+from .tf_messages import TfCollector, pose_frame_id
 from .types import DEFAULT_TOPICS, ChannelInfo, FlightLog, LogMessage, LogTopics
 
 __all__ = ["iter_log_messages", "read_log"]
@@ -273,6 +273,7 @@ class _LogReader:
     def __init__(self, path: Path, topics: LogTopics, strict: bool, fast: bool, max_age_s: float = 0.25):
         self.path, self.topics, self.strict, self.max_age_s = path, topics, strict, max_age_s
         self.tf = TfCollector(topics.tf_topics, topics.time_source, fast)
+        self.pose_frames: dict[int, str | None] = {}  # pose channel -> its first message's frame_id
         self.scan = Scan(path, fast=fast)
         self.decoders = _Decoders(self.scan)
         self.hints = summary_message_counts(path)
@@ -368,6 +369,15 @@ class _LogReader:
             known = self.cdr_ok[channel_id] = channel.message_encoding == "cdr" and cdr_standard(kind, schema)
         return known
 
+    def _pose_frame(self, channel_id: int, route: _Route, data: bytes) -> None:
+        """Keep the ``header.frame_id`` of a pose channel's first message (TF may move it to the world)."""
+        frame = None
+        try:
+            frame = pose_frame_id(route.kind, route.decode(data))
+        except Exception:  # noqa: BLE001 - a broken first message: it is skipped and counted by _take
+            pass
+        self.pose_frames[channel_id] = frame
+
     # -- per message (the reference)
     def _skip(self, topic: str, why: str) -> None:
         self.skipped[topic] = self.skipped.get(topic, 0) + 1
@@ -414,6 +424,8 @@ class _LogReader:
             ):
                 raise self._order_error(acc, acc.count - 1, log_time, previous)
             acc.last_time = log_time
+            if route.role == "pose" and channel_id not in self.pose_frames:
+                self._pose_frame(channel_id, route, data)
             new, frame, why = self._take(route, data)
             if why is not None:
                 self._skip(acc.topic, why)
@@ -468,6 +480,9 @@ class _LogReader:
         acc.last_time = int(times[-1])
         starts, ends = batch.start[sel], batch.end[sel]
         data = batch.data
+        cid = int(batch.channel[sel[0]])
+        if role == "pose" and cid not in self.pose_frames:
+            self._pose_frame(cid, route, data[int(starts[0]) : int(ends[0])])
         if role == "truth":  # several rows per message: one by one
             for t, a, b in zip(times.tolist(), starts.tolist(), ends.tolist()):
                 new, _, why = self._take(route, data[a:b])
@@ -620,7 +635,8 @@ class _LogReader:
             topic = min(self.tf.skipped)
             raise LogError(f"skipped {self.tf.skipped[topic]} messages on {topic}: {self.tf.reasons[topic]}", path)
         flight = dataclasses.replace(flight, warnings=tuple(problems))
-        return apply_tf(flight, tree, topics, frames.get("pose"), self.max_age_s, self.tf.skipped, self.tf.reasons)
+        pose_frames = {f for f in self.pose_frames.values() if f is not None}
+        return apply_tf(flight, tree, topics, pose_frames, self.max_age_s, self.tf.skipped, self.tf.reasons)
 
 
 def read_log(

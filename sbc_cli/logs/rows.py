@@ -44,15 +44,13 @@ def _xyzw(obj) -> tuple[float, float, float, float]:
     return (_f(_get(obj, "x")), _f(_get(obj, "y")), _f(_get(obj, "z")), _f(_get(obj, "w")))
 
 
-def pose_row(schema: str, p) -> tuple[tuple, str | None]:
-    """(row, frame): the pose of a ``foxglove.PoseInFrame`` (frame None: the world), ``PoseStamped``
-    or ``Odometry`` (frame: ``header.frame_id``, which TF may move to the world frame)."""
+def pose_row(schema: str, p) -> tuple[tuple, None]:
+    """(row, None): the pose of a ``foxglove.PoseInFrame``, ``PoseStamped`` or ``Odometry``."""
     if schema == "foxglove.PoseInFrame":
         return (*_xyz(p["pose"]["position"]), *_xyzw(p["pose"]["orientation"])), None
-    frame = p.header.frame_id
     if schema == "nav_msgs/msg/Odometry":
         p = p.pose
-    return (*_xyz(p.pose.position), *_xyzw(p.pose.orientation)), frame
+    return (*_xyz(p.pose.position), *_xyzw(p.pose.orientation)), None
 
 
 def command_row(schema: str, p) -> tuple[tuple, str]:

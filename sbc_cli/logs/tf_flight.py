@@ -73,7 +73,8 @@ def apply_tf(
         The log's TF tree (None: the log has no TF channel).
     topics : LogTopics
     pose_frames : set of str, optional
-        The ``header.frame_id`` values of the pose topic (None: unknown, read as the world).
+        The ``header.frame_id`` of the first message of each pose channel (ROS 2; JSON poses
+        are in the world frame).
     max_age_s : float
         The staleness limit of TF lookups.
     skipped, reasons : dict, optional

@@ -22,7 +22,15 @@ import numpy as np
 from ._ros2compat import flat_layout
 from .tf import TfTree, tf_tree, tf_tree_coded
 
-__all__ = ["FOXGLOVE_TF_SCHEMAS", "TF_TYPE", "TfCollector", "check_time_source", "is_static_topic"]
+__all__ = [
+    "FOXGLOVE_TF_SCHEMAS",
+    "TF_TYPE",
+    "TfCollector",
+    "check_time_source",
+    "is_static_topic",
+    "pose_frame_id",
+    "tf_schema_standard",
+]
 
 TF_TYPE = "tf2_msgs/msg/TFMessage"
 FOXGLOVE_TF_SCHEMAS = ("foxglove.FrameTransform", "foxglove.FrameTransforms")
@@ -46,6 +54,13 @@ def check_time_source(time_source: str) -> str:
     if time_source not in ("log", "stamp"):
         raise InputError(f"time_source must be 'log' or 'stamp', got {time_source!r}", parameter="time_source")
     return time_source
+
+
+def pose_frame_id(kind: str, payload) -> str | None:
+    """The ``header.frame_id`` of a decoded ROS 2 pose message (None: JSON, whose poses are in the world)."""
+    header = getattr(payload, "header", None)
+    frame = getattr(header, "frame_id", None)
+    return frame if isinstance(frame, str) else None
 
 
 def is_static_topic(topic: str) -> bool:

@@ -145,7 +145,8 @@ def replay_log(
     topics : LogTopics, optional
     config : FilterConfig, optional
     max_age_s : float
-        Staleness limit of poses and gate estimates (see :mod:`.align`).
+        Staleness limit of poses and gate estimates (see :mod:`.align`), and of TF lookups
+        (:mod:`sbc_cli.logs.tf`).
     body : BodyShape, optional
         The drone body for the ground-truth check (needs the true gate poses in the log).
     closed_loop : bool
@@ -172,7 +173,7 @@ def replay_log(
     config = config or FilterConfig()
     topics = topics or DEFAULT_TOPICS
     dmap = DistanceMap.load(map_path)
-    flight = read_log(log_path, topics)
+    flight = read_log(log_path, topics, max_age_s=max_age_s)  # TF lookups go stale as align's poses do
     for problem in flight.warnings:
         warnings.warn(f"{log_path}: {problem}", LogWarning, stacklevel=2)
     if cmd_frame is not None:
