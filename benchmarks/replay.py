@@ -1,12 +1,20 @@
 """Benchmark of ``sbc replay``: steps per second end to end, and where the time goes.
 
-Run: ``.venv/bin/python benchmarks/replay.py [--steps 1000000] [--repeat 3] [--encoding json|ros2]``
+Run: ``.venv/bin/python benchmarks/replay.py [--steps 1000000] [--repeat 3] [--encoding json|ros2|tf ...]``
+(several encodings: each in turn, in one process, side by side)
 
 The log is written directly with ``sbc_cli.logs.LogWriter`` (20 Hz): a drone flying a
 straight line along +x at 4 m/s, 0.55 m off the centre line, through a row of gates 10 m
 apart (ids cycling 0..7, so the replay sees 8 gates), each step with a pose, the next
 gate's estimate relative to the drone, and a body-frame command drifting towards the bar
-(so that the filter has work to do near every gate). Then, in this process:
+(so that the filter has work to do near every gate).
+
+``--encoding tf`` is the same flight as a ROS 2 bag as a drone stack records it, written by
+``rosbags.rosbag2.Writer`` (a rosbag2 folder, zstd chunks): ``/tf_static`` world -> odom (offset
+(1, 2, 0) m, yawed 90 deg), and per step a ``/tf`` TFMessage odom -> base_link, the gate
+estimate (PoseStamped ``drone/gate_<id>``) and the command (TwistStamped in ``base_link``);
+it is replayed with ``pose_frame="base_link"`` (the drone pose looked up in the TF tree at every
+command time). Then, in this process:
 
 * **end to end**: ``replay_log(log, map, out=...)`` (read, align, filter, write the output
   MCAP with every input message copied and three new topics), ``--repeat`` times. The
@@ -40,7 +48,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from sbc_cli.filter.barrier import FilterConfig, SafetyFilter  # noqa: E402
-from sbc_cli.logs import LogWriter, read_log  # noqa: E402
+from sbc_cli.logs import DEFAULT_TOPICS, LogTopics, LogWriter, read_log  # noqa: E402
 from sbc_cli.maps.sample import DistanceMap  # noqa: E402
 from sbc_cli.replay import align, filter_aligned, replay_log  # noqa: E402
 from sbc_cli.replay.output import open_output, write_results  # noqa: E402
@@ -50,6 +58,102 @@ DT_NS = 50_000_000
 SPEED = 4.0
 GATE_SPACING_M = 10.0
 LATERAL_M = 0.55  # inside the 1.5 m opening, 0.2 m from the side bar's inner face
+
+
+def write_tf_bag(folder: Path, steps: int) -> Path:
+    """The flight of :func:`write_flight` as a TF-based rosbag2 folder (module docstring); returns its .mcap.
+
+    Each message is serialised once by rosbags, then its numbers are written into a copy of
+    those bytes (found by sentinel values): serialising 3 M messages one by one would take minutes.
+    """
+    import struct
+
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+
+    def header(frame, sec=0, nsec=0):
+        return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id=frame)
+
+    def vec(v):
+        return T["geometry_msgs/msg/Vector3"](x=v[0], y=v[1], z=v[2])
+
+    def quat(q):
+        return T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])
+
+    def tf(parent, child, t, q, sec=0, nsec=0):
+        transform = T["geometry_msgs/msg/Transform"](translation=vec(t), rotation=quat(q))
+        item = T["geometry_msgs/msg/TransformStamped"](
+            header=header(parent, sec, nsec), child_frame_id=child, transform=transform
+        )
+        return T["tf2_msgs/msg/TFMessage"](transforms=[item])
+
+    def template(msg, sentinels):
+        """(bytes, offsets of each sentinel float64 / int32)."""
+        data = bytes(ts.serialize_cdr(msg, msg.__msgtype__))
+        offsets = []
+        for v in sentinels:
+            packed = struct.pack("<d", v) if isinstance(v, float) else struct.pack("<I", v)
+            offsets.append(data.index(packed))
+        return bytearray(data), offsets
+
+    s = (1.0e-301, 2.0e-301, 3.0e-301)  # sentinel floats
+    sec_s, nsec_s = 1_111_111_111, 222_222_222
+    half = np.sqrt(0.5)
+    tf_bytes, tf_at = template(tf("odom", "base_link", s, (0.0, 0.0, -half, half), sec_s, nsec_s), [sec_s, nsec_s, *s])
+    gate = T["geometry_msgs/msg/PoseStamped"](
+        header=header("drone/gate_0", sec_s, nsec_s),
+        pose=T["geometry_msgs/msg/Pose"](
+            position=T["geometry_msgs/msg/Point"](x=s[0], y=s[1], z=s[2]), orientation=quat((0.0, 0.0, 0.0, 1.0))
+        ),
+    )
+    gate_bytes, gate_at = template(gate, [sec_s, nsec_s, *s])
+    gate_id_at = gate_bytes.index(b"drone/gate_0") + len("drone/gate_")
+    cmd = T["geometry_msgs/msg/TwistStamped"](
+        header=header("base_link", sec_s, nsec_s),
+        twist=T["geometry_msgs/msg/Twist"](linear=vec((SPEED, 0.3, 0.0)), angular=vec((0.0, 0.0, 0.0))),
+    )
+    cmd_bytes, cmd_at = template(cmd, [sec_s, nsec_s])
+
+    dt = DT_NS / 1e9
+    x = np.arange(steps) * SPEED * dt - 5.0
+    nxt = np.floor(x / GATE_SPACING_M).astype(np.int64) + 1
+    gate_x = nxt * GATE_SPACING_M
+    odom_in_world = (1.0, 2.0, 0.0)
+    folder = Path(folder)
+    writer = Writer(folder, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    pack_i, pack_d = struct.Struct("<I").pack_into, struct.Struct("<d").pack_into
+    with writer:
+        static = writer.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=ts)
+        con_tf = writer.add_connection("/tf", "tf2_msgs/msg/TFMessage", typestore=ts)
+        con_gate = writer.add_connection("/perception/gate", "geometry_msgs/msg/PoseStamped", typestore=ts)
+        con_cmd = writer.add_connection("/policy/cmd", "geometry_msgs/msg/TwistStamped", typestore=ts)
+        yaw90 = (0.0, 0.0, half, half)
+        sec0, nsec0 = divmod(T0, 10**9)
+        static_msg = tf("world", "odom", odom_in_world, yaw90, sec0, nsec0)
+        writer.write(static, T0, ts.serialize_cdr(static_msg, static_msg.__msgtype__))
+        for i in range(steps):
+            t = T0 + i * DT_NS
+            sec, nsec = divmod(t, 10**9)
+            # odom coordinates of the world point (x, LATERAL_M, 2): Rz(-90) (w - offset)
+            p = (LATERAL_M - odom_in_world[1], -(float(x[i]) - odom_in_world[0]), 2.0)
+            for buf, at, values in (
+                (tf_bytes, tf_at, (sec, nsec, *p)),
+                (gate_bytes, gate_at, (sec, nsec, float(gate_x[i] - x[i]), -LATERAL_M, 0.0)),
+                (cmd_bytes, cmd_at, (sec, nsec)),
+            ):
+                pack_i(buf, at[0], values[0])
+                pack_i(buf, at[1], values[1])
+                for k, v in zip(at[2:], values[2:]):
+                    pack_d(buf, k, v)
+            gate_bytes[gate_id_at] = ord("0") + int(nxt[i] % 8)
+            writer.write(con_tf, t, bytes(tf_bytes))
+            writer.write(con_gate, t, bytes(gate_bytes))
+            writer.write(con_cmd, t, bytes(cmd_bytes))
+    return next(folder.glob("*.mcap"))
 
 
 def write_flight(path: Path, steps: int, encoding: str = "json") -> None:
@@ -103,7 +207,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--steps", type=int, default=1_000_000, help="commands in the log (default 1000000)")
     ap.add_argument("--repeat", type=int, default=3, help="end-to-end runs (default 3)")
-    ap.add_argument("--encoding", choices=("json", "ros2"), default="json", help="log encoding (default json)")
+    ap.add_argument(
+        "--encoding",
+        choices=("json", "ros2", "tf"),
+        nargs="+",
+        default=["json"],
+        help="log encoding(s), run in turn (default json; tf: a TF-based rosbag2 bag)",
+    )
     ap.add_argument("--map", type=Path, default=ROOT / "maps" / "gate-inflated.h5", help="map (.h5)")
     ap.add_argument(
         "--workdir",
@@ -126,33 +236,55 @@ def main(argv=None) -> int:
         map_path = work / "gate.h5"
         print(f"{args.map} not found: building a 0.1 m map of the sample gate at {map_path}")
         build_map(map_path, resolution_m=0.1, force=True)
-    log, out = work / f"bench-{args.encoding}-{args.steps}.mcap", work / "bench-safe.mcap"
-    n = args.steps
     print(f"cpus: {os.cpu_count()}, map: {map_path} ({DistanceMap.load(map_path).grid.shape} nodes)")
+    for encoding in args.encoding:
+        run_case(encoding, args.steps, args.repeat, work, map_path)
+    if tmp:
+        tmp.cleanup()
+    return 0
 
-    t = time.perf_counter()
+
+def _log_for(encoding: str, work: Path, steps: int, name: str = "bench") -> tuple[Path, LogTopics]:
+    """The log of a case (written unless there) and the topics it is replayed with."""
+    if encoding == "tf":
+        folder = work / f"{name}-tf-{steps}"
+        found = sorted(folder.glob("*.mcap")) if folder.exists() else []
+        if not found:
+            if folder.exists():  # a half-written bag of an interrupted run
+                import shutil
+
+                shutil.rmtree(folder)
+            return write_tf_bag(folder, steps), LogTopics(pose_frame="base_link")
+        return found[0], LogTopics(pose_frame="base_link")
+    log = work / f"{name}-{encoding}-{steps}.mcap"
     if not log.exists():
-        write_flight(log, n, args.encoding)
-        print(f"wrote {log.name} in {time.perf_counter() - t:.2f} s")
-    print(f"{log}: {n:,} steps ({3 * n:,} messages, {log.stat().st_size / 2**20:.1f} MiB)")
+        write_flight(log, steps, encoding)
+    return log, DEFAULT_TOPICS
+
+
+def run_case(encoding: str, n: int, repeat: int, work: Path, map_path: Path) -> None:
+    """One encoding: end-to-end runs and the stages (module docstring)."""
+    out = work / "bench-safe.mcap"
+    t = time.perf_counter()
+    log, topics = _log_for(encoding, work, n)
+    print(f"\n{log}: {n:,} steps ({log.stat().st_size / 2**20:.1f} MiB; ready in {time.perf_counter() - t:.2f} s)")
 
     # warm-up on a short log: imports and compiled kernels
-    warm = work / "warm.mcap"
-    write_flight(warm, 2000, args.encoding)
-    replay_log(warm, map_path, out=work / "warm-safe.mcap", force=True)
+    warm, _ = _log_for(encoding, work, 2000, "warm")
+    replay_log(warm, map_path, out=work / "warm-safe.mcap", topics=topics, force=True)
 
     runs, grown = [], []
-    for _ in range(args.repeat):
+    for _ in range(repeat):
         before = rss_mib()
         t = time.perf_counter()
-        rep = replay_log(log, map_path, out=out, force=True)
+        rep = replay_log(log, map_path, out=out, topics=topics, force=True)
         runs.append(time.perf_counter() - t)
         grown.append(rss_mib() - before)
         assert rep.steps == n, rep.steps
 
     # the stages, separately
     t = time.perf_counter()
-    flight = read_log(log)
+    flight = read_log(log, topics)
     t_decode = time.perf_counter() - t
     t = time.perf_counter()
     al = align(flight)
@@ -176,7 +308,7 @@ def main(argv=None) -> int:
     }
     s = sum(parts.values())
     print(
-        f"\n{args.encoding} log, {n:,} steps ({rep.modified_steps:,} modified, {len(al.gate_ids)} gates), "
+        f"\n{encoding} log, {n:,} steps ({rep.modified_steps:,} modified, {len(al.gate_ids)} gates), "
         f"output {out.stat().st_size / 2**20:.0f} MiB"
     )
     for i, v in enumerate(runs):
@@ -194,9 +326,6 @@ def main(argv=None) -> int:
     for what, v in (("first run", runs[0]), ("median of the later runs" if len(runs) > 1 else "the run", median)):
         verdict = "meets" if n / v >= target else "MISSES"
         print(f"end to end, {what}: {n / v:,.0f} steps/s {verdict} the {target:,} steps/s target")
-    if tmp:
-        tmp.cleanup()
-    return 0
 
 
 if __name__ == "__main__":
