@@ -356,15 +356,27 @@ def test_compiled_and_reference_trees_are_equal(tmp_path, seed, time_source):
     path = _random_tf_bag(tmp_path / f"r{seed}.mcap", np.random.default_rng(seed), 300)
 
     def tree(fast):
-        from sbc_cli.logs.reader import _LogReader  # the collector as read_log feeds it
+        # the collector fed as read_log feeds it: whole batches per channel, or message by message
+        from mcap_ros2.decoder import DecoderFactory
 
-        topics = LogTopics(pose="/cmd", command="/cmd", gate=None, truth=None, time_source=time_source)
-        reader = _LogReader(path, topics, False, fast)
-        for batch in reader.scan.batches():
-            if type(batch) is not list and reader._read_columns(batch):
-                continue
-            reader._read_messages(batch if type(batch) is list else batch.tuples())
-        return reader.tf.tree(path), reader.tf.skipped
+        from sbc_cli.logs.scan import MessageBatch, Scan
+
+        scan, collector, channels = Scan(path), TfCollector(time_source=time_source, fast=fast), {}
+        for batch in scan.batches():
+            if type(batch) is MessageBatch:
+                for cid in np.unique(batch.channel).tolist():
+                    ch = channels.get(cid)
+                    if ch is None:
+                        ch = channels[cid] = collector.channel(scan.channel_info(cid))
+                        if ch is not None:
+                            schema = scan.schemas[scan.channels[cid].schema_id]
+                            ch.decode = DecoderFactory().decoder_for("cdr", schema)
+                    if ch is not None:
+                        sel = np.flatnonzero(batch.channel == cid)
+                        collector.add_batch(ch, batch.buf, batch.start[sel], batch.end[sel], batch.log_time[sel])
+            else:
+                raise AssertionError("mcap_ros2 writes chunks")
+        return collector.tree(path), collector.skipped
 
     (fast, skipped_fast), (slow, skipped_slow) = tree(True), tree(False)
     assert skipped_fast == skipped_slow

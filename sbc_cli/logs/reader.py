@@ -330,8 +330,10 @@ class _LogReader:
             acc = self.per_topic[topic] = _Topic(topic, role, capacity)
         role = acc.role
         if role is None:
-            info = self.scan.channel_info(channel_id)
-            route = _Route(acc, None, tf=self.tf.channel(info, self.decoders.decoder(channel_id)))
+            tf = self.tf.channel(self.scan.channel_info(channel_id))
+            if tf is not None:
+                tf.decode = self.decoders.decoder(channel_id)
+            route = _Route(acc, None, tf=tf)
         else:
             route = _Route(acc, role, self._check(channel_id, topic, role), self.decoders.decoder(channel_id))
         self.routes[channel_id] = route

@@ -124,8 +124,11 @@ class TfCollector:
         self.reasons: dict[str, str] = {}
         self.ignored: dict[str, str] = {}  # TF topics of another type: topic -> schema
 
-    def channel(self, info, decode) -> _Channel | None:
-        """How the channel ``info`` (a ChannelInfo) feeds the tree, or None if it does not."""
+    def channel(self, info, decode=None) -> _Channel | None:
+        """How the channel ``info`` (a ChannelInfo) feeds the tree, or None if it does not.
+
+        ``decode`` (payload bytes -> decoded message) may be set on the result afterwards.
+        """
         from .schemas import canonical_type
 
         kind = canonical_type(info.schema_name)
