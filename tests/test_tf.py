@@ -680,3 +680,55 @@ def test_cli_replay_with_tf(tmp_path, gate_map):
     assert res.exit_code != 0 and "no TF frame matches 'ring_*'" in res.output and "Traceback" not in res.output
     res = runner.invoke(app, [*args, "--gate-frames", "gate_*", "--time", "bag"])
     assert res.exit_code != 0 and "--time must be 'log' or 'stamp'" in res.output
+
+
+# --------------------------------------------------------------------------- the lookup kernel vs numpy
+
+
+def reference_lookup(tree: TfTree, frame: str, t, max_age_ns):
+    """T_root_frame by numpy (searchsorted, frames.slerp_quaternions, rotation matrices): the kernel's oracle."""
+    from sbc_cli.frames import WXYZ_COLUMNS_OF_XYZW, concatenate_quaternions, rotation_from_quaternion
+
+    t = np.asarray(t, np.int64)
+    p, q, fresh = np.zeros((len(t), 3)), np.tile([1.0, 0, 0, 0], (len(t), 1)), np.ones(len(t), bool)
+    for child in tree.ancestors(frame)[:-1]:
+        e = tree.edges[child]
+        wxyz = e.quat_xyzw[:, WXYZ_COLUMNS_OF_XYZW]
+        if e.static:
+            pe, qe = np.broadcast_to(e.translation_m[-1], p.shape), np.broadcast_to(wxyz[-1], q.shape)
+        else:
+            idx = np.searchsorted(e.time_ns, t, side="right") - 1
+            fresh &= idx >= 0
+            i0 = np.clip(idx, 0, len(e.time_ns) - 1)
+            i1 = np.minimum(i0 + 1, len(e.time_ns) - 1)
+            age = t - e.time_ns[i0]
+            if max_age_ns is not None:
+                fresh &= age <= max_age_ns
+            gap = (e.time_ns[i1] - e.time_ns[i0]).astype(float)
+            s = np.clip(np.where(gap > 0, age / np.where(gap > 0, gap, 1.0), 0.0), 0.0, 1.0)
+            pe = e.translation_m[i0] + s[:, None] * (e.translation_m[i1] - e.translation_m[i0])
+            qe = slerp_quaternions(wxyz[i0], wxyz[i1], s)
+        p = pe + np.einsum("kij,kj->ki", rotation_from_quaternion(qe), p)
+        q = concatenate_quaternions(qe, q)
+    return p, q[:, [1, 2, 3, 0]], fresh
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), depth=st.integers(1, 4), max_age=st.sampled_from([None, 30 * MS, 250 * MS]))
+def test_lookup_kernel_equals_the_numpy_reference(seed, depth, max_age):
+    rng = np.random.default_rng(seed)
+    rows = []
+    for level in range(depth):
+        parent, child = ("world" if level == 0 else f"f{level - 1}"), f"f{level}"
+        if rng.random() < 0.3:
+            rows.append((parent, child, 0, rng.normal(size=3), rng.normal(size=4), True))
+        else:
+            times = np.unique(rng.integers(0, 2 * 10**9, size=rng.integers(1, 30)))
+            rows += [(parent, child, int(t), rng.normal(size=3), rng.normal(size=4), False) for t in times]
+    tree = tree_of(rows)
+    t = np.sort(rng.integers(-(10**8), 2 * 10**9 + 10**8, size=200))
+    pos, quat, fresh = tree.lookup(f"f{depth - 1}", t, "world", max_age_ns=max_age)
+    p_ref, q_ref, f_ref = reference_lookup(tree, f"f{depth - 1}", t, max_age)
+    np.testing.assert_array_equal(fresh, f_ref)
+    np.testing.assert_allclose(pos, p_ref, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(quat, q_ref, rtol=0, atol=1e-12)

@@ -19,7 +19,7 @@ import numpy as np
 from ..jit import njit
 from ._cdr_kernels import _endian, _string, _u32, _u64
 
-__all__ = ["MIN_TRANSFORM_BYTES", "tf_message"]
+__all__ = ["MIN_TRANSFORM_BYTES", "compose_edge", "tf_message"]
 
 #: the fewest bytes a TransformStamped takes (stamp, two empty strings, 7 float64): bounds the count
 MIN_TRANSFORM_BYTES = 8 + 4 + 4 + 56
@@ -121,3 +121,88 @@ def tf_message(buf, starts, ends, sec_signed=True):
             _walk(buf, starts[i], ends[i], sec_signed, True, row, msg, stamp, frame, child, bits, i)
             row += counts[i]
     return msg, stamp, frame, child, bits.view(np.float64), ok
+
+
+# --------------------------------------------------------------------------- lookups
+@njit(cache=True, nogil=True)
+def compose_edge(times, trans, wxyz, static, query, max_age_ns, p, q, fresh):
+    """One TF edge applied to poses, in place: ``(p, q) <- T_edge(t) (p, q)`` at each query ``t``.
+
+    The edge's transform at ``t`` (rules of :mod:`sbc_cli.logs.tf`): static, its last sample;
+    else interpolated between the samples bracketing ``t`` (linear position, slerp on the
+    shorter arc, linear and renormalised below 1e-6 rad), held after the newest, and
+    ``fresh[k]`` cleared when the latest sample at or before ``t`` is missing or older than
+    ``max_age_ns`` (< 0: no limit). Then ``p = t_e + R(q_e) p``, ``q = q_e q``.
+
+    Parameters
+    ----------
+    times : (n,) int64, increasing
+    trans : (n, 3) float64
+    wxyz : (n, 4) float64, unit quaternions (w, x, y, z)
+    static : bool
+    query : (m,) int64
+    max_age_ns : int
+    p : (m, 3) float64, q : (m, 4) float64 (wxyz), fresh : (m,) bool
+        Updated in place.
+    """
+    n = times.shape[0]
+    for k in range(query.shape[0]):
+        i0 = n - 1
+        i1 = n - 1
+        s = 0.0
+        if not static:
+            t = query[k]
+            lo, hi = 0, n  # the first sample after t
+            while lo < hi:
+                mid = (lo + hi) >> 1
+                if times[mid] <= t:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            if lo == 0:
+                fresh[k] = False
+                i0 = 0
+                i1 = 0
+            else:
+                i0 = lo - 1
+                i1 = min(lo, n - 1)
+                age = t - times[i0]
+                if max_age_ns >= 0 and age > max_age_ns:
+                    fresh[k] = False
+                gap = times[i1] - times[i0]
+                if gap > 0:
+                    s = min(max(age / gap, 0.0), 1.0)
+        ex = trans[i0, 0] + s * (trans[i1, 0] - trans[i0, 0])
+        ey = trans[i0, 1] + s * (trans[i1, 1] - trans[i0, 1])
+        ez = trans[i0, 2] + s * (trans[i1, 2] - trans[i0, 2])
+        aw, ax, ay, az = wxyz[i0, 0], wxyz[i0, 1], wxyz[i0, 2], wxyz[i0, 3]
+        bw, bx, by, bz = wxyz[i1, 0], wxyz[i1, 1], wxyz[i1, 2], wxyz[i1, 3]
+        if s == 0.0:  # at a sample (or held): that sample as it is (unit already)
+            qw, qx, qy, qz = aw, ax, ay, az
+        else:
+            dot = aw * bw + ax * bx + ay * by + az * bz
+            if dot < 0.0:
+                bw, bx, by, bz, dot = -bw, -bx, -by, -bz, -dot
+            dot = min(dot, 1.0)
+            theta = np.arccos(dot)
+            sin_t = np.sin(theta)
+            if sin_t < 1e-6:
+                w0, w1 = 1.0 - s, s
+            else:
+                w0, w1 = np.sin((1.0 - s) * theta) / sin_t, np.sin(s * theta) / sin_t
+            qw, qx, qy, qz = w0 * aw + w1 * bw, w0 * ax + w1 * bx, w0 * ay + w1 * by, w0 * az + w1 * bz
+            norm = np.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            qw, qx, qy, qz = qw / norm, qx / norm, qy / norm, qz / norm
+        # p <- e + R(q_e) p: v + 2 w (u x v) + 2 u x (u x v), u = (qx, qy, qz)
+        vx, vy, vz = p[k, 0], p[k, 1], p[k, 2]
+        cx, cy, cz = qy * vz - qz * vy, qz * vx - qx * vz, qx * vy - qy * vx
+        dx, dy, dz = qy * cz - qz * cy, qz * cx - qx * cz, qx * cy - qy * cx
+        p[k, 0] = ex + vx + 2.0 * (qw * cx + dx)
+        p[k, 1] = ey + vy + 2.0 * (qw * cy + dy)
+        p[k, 2] = ez + vz + 2.0 * (qw * cz + dz)
+        # q <- q_e q (Hamilton)
+        rw, rx, ry, rz = q[k, 0], q[k, 1], q[k, 2], q[k, 3]
+        q[k, 0] = qw * rw - qx * rx - qy * ry - qz * rz
+        q[k, 1] = qw * rx + qx * rw + qy * rz - qz * ry
+        q[k, 2] = qw * ry - qx * rz + qy * rw + qz * rx
+        q[k, 3] = qw * rz + qx * ry - qy * rx + qz * rw

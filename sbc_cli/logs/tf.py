@@ -42,7 +42,6 @@ from ..frames import (
     conjugate_quaternions,
     quaternion_xyzw_from_wxyz,
     rotation_from_quaternion,
-    slerp_quaternions,
 )
 
 __all__ = [
@@ -98,6 +97,7 @@ class TfTree:
 
     def __init__(self, edges: dict[str, TransformSamples], skipped: int = 0, path=None):
         self.edges = edges
+        self._wxyz_of: dict[str, np.ndarray] = {}
         self.skipped = skipped
         self.path = path
         names = set(edges)
@@ -239,42 +239,22 @@ class TfTree:
 
     def _chain_pose(self, children, t, max_age_ns, fresh):
         """T_top_frame (positions (q, 3), wxyz (q, 4)) of the edges ``children`` (bottom first); ANDs ``fresh``."""
-        p = np.zeros((len(t), 3))
-        quat = np.zeros((len(t), 4))
+        from ._tf_kernels import compose_edge
+
+        p, quat = np.zeros((len(t), 3)), np.zeros((len(t), 4))
         quat[:, 0] = 1.0
-        for child in children:  # T_parent_x = T_parent_child T_child_x, bottom up
-            pe, qe, fe = _edge_at(self.edges[child], t, max_age_ns)
-            fresh &= fe
-            p = pe + np.einsum("kij,kj->ki", rotation_from_quaternion(qe), p)
-            quat = concatenate_quaternions(qe, quat)
+        age = -1 if max_age_ns is None else int(max_age_ns)
+        for child in children:  # T_parent_x = T_parent_child T_child_x, bottom up, in place
+            e = self.edges[child]
+            compose_edge(e.time_ns, e.translation_m, self._wxyz(child), e.static, t, age, p, quat, fresh)
         return p, quat
 
-
-def _edge_at(edge: TransformSamples, t: np.ndarray, max_age_ns):
-    """(positions (q, 3), wxyz (q, 4), fresh (q,)) of one edge at the queries ``t``."""
-    q = len(t)
-    if edge.static:
-        return (
-            np.broadcast_to(edge.translation_m[-1], (q, 3)),
-            np.broadcast_to(edge.quat_xyzw[-1, WXYZ_COLUMNS_OF_XYZW], (q, 4)),
-            np.ones(q, bool),
-        )
-    times = edge.time_ns
-    n = len(times)
-    idx = np.searchsorted(times, t, side="right") - 1
-    fresh = idx >= 0
-    i0 = np.clip(idx, 0, n - 1)
-    i1 = np.minimum(i0 + 1, n - 1)
-    age = t - times[i0]
-    if max_age_ns is not None:
-        fresh &= age <= max_age_ns
-    gap = (times[i1] - times[i0]).astype(float)
-    s = np.where(gap > 0, age / np.where(gap > 0, gap, 1.0), 0.0)
-    np.clip(s, 0.0, 1.0, out=s)  # before the first sample (stale anyway): the first sample
-    p0, p1 = edge.translation_m[i0], edge.translation_m[i1]
-    pos = p0 + s[:, None] * (p1 - p0)
-    wxyz = edge.quat_xyzw[:, WXYZ_COLUMNS_OF_XYZW]
-    return pos, slerp_quaternions(wxyz[i0], wxyz[i1], s), fresh
+    def _wxyz(self, child: str) -> np.ndarray:
+        """(n, 4) contiguous wxyz quaternions of an edge (computed once)."""
+        w = self._wxyz_of.get(child)
+        if w is None:
+            w = self._wxyz_of[child] = np.ascontiguousarray(self.edges[child].quat_xyzw[:, WXYZ_COLUMNS_OF_XYZW])
+        return w
 
 
 def tf_tree(
@@ -316,37 +296,48 @@ def tf_tree_coded(names, parent_id, child_id, time_ns, translation_m, quat_xyzw,
     tr = np.asarray(translation_m, dtype=float).reshape(n, 3)
     qu = np.asarray(quat_xyzw, dtype=float).reshape(n, 4)
     static = np.asarray(static, dtype=bool).reshape(n)
+    pc = np.asarray(parent_id, np.int64).reshape(n)
+    cc = np.asarray(child_id, np.int64).reshape(n)
     with np.errstate(invalid="ignore", over="ignore"):
         norm = np.sqrt(np.einsum("ij,ij->i", qu, qu))
         good = np.isfinite(tr).all(axis=1) & np.isfinite(norm) & (norm >= _MIN_QUAT_NORM)
-    skipped = int(n - good.sum())
-    keep = np.flatnonzero(good)
-    pc = np.asarray(parent_id, np.int64).reshape(n)[keep]
-    cc = np.asarray(child_id, np.int64).reshape(n)[keep]
-    t, tr, st = time_ns[keep], tr[keep], static[keep]
-    qu = qu[keep] / norm[keep, None]
+    skipped = int(n - np.count_nonzero(good))
+    if skipped:
+        keep = np.flatnonzero(good)
+        pc, cc, time_ns, tr, qu, static, norm = (a[keep] for a in (pc, cc, time_ns, tr, qu, static, norm))
     for bad in np.flatnonzero(pc == cc)[:1].tolist():
         raise LogError(f"TF transform from frame {names[pc[bad]]!r} to itself", path)
-    # group by child; within a child by time, file order kept among equal times (the last wins)
-    order = np.lexsort((t, cc))
+    # group by child (stable: file order within a child), then by time where not in order already
+    order = np.argsort(cc, kind="stable")
     edges: dict[str, TransformSamples] = {}
     bounds = np.flatnonzero(np.diff(cc[order])) + 1
     for rows in np.split(order, bounds) if len(order) else []:
         c = names[cc[rows[0]]]
-        parents = np.unique(pc[rows])
-        if len(parents) > 1:
-            listed = " and ".join(repr(names[p]) for p in parents.tolist())
+        parents = pc[rows]
+        if parents.min() != parents.max():
+            listed = " and ".join(repr(names[p]) for p in np.unique(parents).tolist())
             raise LogError(f"TF frame {c!r} has two parents: {listed} (a frame has one parent)", path)
-        kinds = np.unique(st[rows])
-        if len(kinds) > 1:
+        kinds = static[rows]
+        is_static = bool(kinds[0])
+        if kinds.any() != kinds.all():
             raise LogError(f"TF frame {c!r} is given both static and dynamic transforms", path)
-        if kinds[0]:  # latched: the last given in file order (rows are indexes in file order)
-            rows = rows[np.argmax(rows)][None]
-        else:  # equal times: keep the last (in file order) of each
-            tt = t[rows]
-            last = np.append(tt[1:] != tt[:-1], True)
-            rows = rows[last]
-        edges[c] = TransformSamples(names[parents[0]], c, t[rows], tr[rows], qu[rows], bool(kinds[0]))
+        if is_static:  # latched: the last given in file order (rows are indexes in file order)
+            rows = rows[-1:]
+        else:
+            tt = time_ns[rows]
+            if len(tt) > 1 and (tt[1:] < tt[:-1]).any():  # stamps out of order: sort, file order among equals
+                rows = rows[np.argsort(tt, kind="stable")]
+                tt = time_ns[rows]
+            last = np.empty(len(tt), bool)  # equal times: the last given wins
+            np.not_equal(tt[1:], tt[:-1], out=last[:-1])
+            last[-1] = True
+            if not last.all():
+                rows = rows[last]
+        if len(rows) == n:  # one edge holds every sample (in order): no copies
+            t_e, tr_e, q_e = time_ns, tr, qu / norm[:, None]
+        else:
+            t_e, tr_e, q_e = time_ns[rows], tr[rows], qu[rows] / norm[rows, None]
+        edges[c] = TransformSamples(names[parents[0]], c, t_e, tr_e, q_e, is_static)
     return TfTree(edges, skipped, path)
 
 
