@@ -97,35 +97,42 @@ def tf_message(buf, starts, ends, sec_signed=True):
         Message ``i``'s rows equal the reference decoder's result; False: it has no rows.
     """
     n = starts.shape[0]
-    counts = np.zeros(n, np.int64)
+    # the counts first (bounded by the payload sizes), then one parsing pass into rows sized by them
+    offset = np.zeros(n + 1, np.int64)
+    for i in range(n):
+        s, e = starts[i], ends[i]
+        c = 0
+        le = _endian(buf, s, e)
+        if le >= 0 and e - s >= 8:
+            c = _u32(buf, s + 4, le)
+            if c > (e - s - 8) // MIN_TRANSFORM_BYTES:
+                c = 0
+        offset[i + 1] = offset[i] + c
+    total = offset[n]
+    msg = np.empty(total, np.int64)
+    stamp = np.empty((total, 2), np.int64)
+    frame = np.empty((total, 2), np.int64)
+    child = np.empty((total, 2), np.int64)
+    bits = np.empty((total, 7), np.uint64)
     ok = np.zeros(n, np.bool_)
-    dummy_i = np.zeros(0, np.int64)
-    dummy_2 = np.zeros((0, 2), np.int64)
-    dummy_b = np.zeros((0, 7), np.uint64)
+    bad = 0
     for i in range(n):
-        c, good = _walk(buf, starts[i], ends[i], sec_signed, False, 0, dummy_i, dummy_2, dummy_2, dummy_2, dummy_b, i)
-        counts[i] = c
+        _, good = _walk(buf, starts[i], ends[i], sec_signed, True, offset[i], msg, stamp, frame, child, bits, i)
         ok[i] = good
-    total = 0
-    for i in range(n):
-        if ok[i]:
-            total += counts[i]
-    msg = np.zeros(total, np.int64)
-    stamp = np.zeros((total, 2), np.int64)
-    frame = np.zeros((total, 2), np.int64)
-    child = np.zeros((total, 2), np.int64)
-    bits = np.zeros((total, 7), np.uint64)
-    row = 0
-    for i in range(n):
-        if ok[i]:
-            _walk(buf, starts[i], ends[i], sec_signed, True, row, msg, stamp, frame, child, bits, i)
-            row += counts[i]
+        if not good:
+            bad += offset[i + 1] - offset[i]
+    if bad:  # drop the rows of refused messages (rare: the reference reads those)
+        keep = np.ones(total, np.bool_)
+        for i in range(n):
+            if not ok[i]:
+                keep[offset[i] : offset[i + 1]] = False
+        msg, stamp, frame, child, bits = msg[keep], stamp[keep], frame[keep], child[keep], bits[keep]
     return msg, stamp, frame, child, bits.view(np.float64), ok
 
 
 # --------------------------------------------------------------------------- lookups
 @njit(cache=True, nogil=True)
-def compose_edge(times, trans, wxyz, static, query, max_age_ns, p, q, fresh):
+def compose_edge(times, trans, xyzw, static, query, max_age_ns, p, q, fresh):
     """One TF edge applied to poses, in place: ``(p, q) <- T_edge(t) (p, q)`` at each query ``t``.
 
     The edge's transform at ``t`` (rules of :mod:`sbc_cli.logs.tf`): static, its last sample;
@@ -138,7 +145,7 @@ def compose_edge(times, trans, wxyz, static, query, max_age_ns, p, q, fresh):
     ----------
     times : (n,) int64, increasing
     trans : (n, 3) float64
-    wxyz : (n, 4) float64, unit quaternions (w, x, y, z)
+    xyzw : (n, 4) float64, unit quaternions (x, y, z, w), as logs and TransformSamples hold them
     static : bool
     query : (m,) int64
     max_age_ns : int
@@ -175,8 +182,8 @@ def compose_edge(times, trans, wxyz, static, query, max_age_ns, p, q, fresh):
         ex = trans[i0, 0] + s * (trans[i1, 0] - trans[i0, 0])
         ey = trans[i0, 1] + s * (trans[i1, 1] - trans[i0, 1])
         ez = trans[i0, 2] + s * (trans[i1, 2] - trans[i0, 2])
-        aw, ax, ay, az = wxyz[i0, 0], wxyz[i0, 1], wxyz[i0, 2], wxyz[i0, 3]
-        bw, bx, by, bz = wxyz[i1, 0], wxyz[i1, 1], wxyz[i1, 2], wxyz[i1, 3]
+        ax, ay, az, aw = xyzw[i0, 0], xyzw[i0, 1], xyzw[i0, 2], xyzw[i0, 3]
+        bx, by, bz, bw = xyzw[i1, 0], xyzw[i1, 1], xyzw[i1, 2], xyzw[i1, 3]
         if s == 0.0:  # at a sample (or held): that sample as it is (unit already)
             qw, qx, qy, qz = aw, ax, ay, az
         else:

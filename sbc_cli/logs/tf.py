@@ -37,7 +37,6 @@ import numpy as np
 
 from ..errors import LogError
 from ..frames import (
-    WXYZ_COLUMNS_OF_XYZW,
     concatenate_quaternions,
     conjugate_quaternions,
     quaternion_xyzw_from_wxyz,
@@ -51,6 +50,7 @@ __all__ = [
     "gate_frames_matching",
     "tf_tree",
     "tf_tree_coded",
+    "usable_transforms",
 ]
 
 #: the world frame when none is named: the first of these the tree has (else its one root)
@@ -97,7 +97,6 @@ class TfTree:
 
     def __init__(self, edges: dict[str, TransformSamples], skipped: int = 0, path=None):
         self.edges = edges
-        self._wxyz_of: dict[str, np.ndarray] = {}
         self.skipped = skipped
         self.path = path
         names = set(edges)
@@ -246,15 +245,8 @@ class TfTree:
         age = -1 if max_age_ns is None else int(max_age_ns)
         for child in children:  # T_parent_x = T_parent_child T_child_x, bottom up, in place
             e = self.edges[child]
-            compose_edge(e.time_ns, e.translation_m, self._wxyz(child), e.static, t, age, p, quat, fresh)
+            compose_edge(e.time_ns, e.translation_m, e.quat_xyzw, e.static, t, age, p, quat, fresh)
         return p, quat
-
-    def _wxyz(self, child: str) -> np.ndarray:
-        """(n, 4) contiguous wxyz quaternions of an edge (computed once)."""
-        w = self._wxyz_of.get(child)
-        if w is None:
-            w = self._wxyz_of[child] = np.ascontiguousarray(self.edges[child].quat_xyzw[:, WXYZ_COLUMNS_OF_XYZW])
-        return w
 
 
 def tf_tree(
@@ -289,8 +281,20 @@ def tf_tree(
     return tf_tree_coded(names, pc, cc, time_ns, translation_m, quat_xyzw, static, path)
 
 
-def tf_tree_coded(names, parent_id, child_id, time_ns, translation_m, quat_xyzw, static, path=None) -> TfTree:
-    """:func:`tf_tree` with the frames given as indexes (t,) into ``names``."""
+def usable_transforms(values: np.ndarray) -> np.ndarray:
+    """(t,) bool: rows ``(x, y, z, qx, qy, qz, qw)`` (t, 7) with a finite translation and a finite quaternion
+    of length >= 1e-12 (the others are skipped)."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        norm2 = np.einsum("ij,ij->i", values[:, 3:], values[:, 3:])
+        return np.isfinite(values[:, :3]).all(axis=1) & np.isfinite(norm2) & (norm2 >= _MIN_QUAT_NORM**2)
+
+
+def tf_tree_coded(
+    names, parent_id, child_id, time_ns, translation_m, quat_xyzw, static, path=None, *, good=None, own=False
+) -> TfTree:
+    """:func:`tf_tree` with the frames given as indexes (t,) into ``names`` (``good``: the rows
+    :func:`usable_transforms` accepts, if known; ``own``: the arrays are the caller's to give away,
+    the edges may be views of them and the quaternions are normalised in place)."""
     time_ns = np.asarray(time_ns, dtype=np.int64).reshape(-1)
     n = len(time_ns)
     tr = np.asarray(translation_m, dtype=float).reshape(n, 3)
@@ -298,13 +302,12 @@ def tf_tree_coded(names, parent_id, child_id, time_ns, translation_m, quat_xyzw,
     static = np.asarray(static, dtype=bool).reshape(n)
     pc = np.asarray(parent_id, np.int64).reshape(n)
     cc = np.asarray(child_id, np.int64).reshape(n)
-    with np.errstate(invalid="ignore", over="ignore"):
-        norm = np.sqrt(np.einsum("ij,ij->i", qu, qu))
-        good = np.isfinite(tr).all(axis=1) & np.isfinite(norm) & (norm >= _MIN_QUAT_NORM)
+    if good is None:
+        good = usable_transforms(np.column_stack([tr, qu]))
     skipped = int(n - np.count_nonzero(good))
     if skipped:
         keep = np.flatnonzero(good)
-        pc, cc, time_ns, tr, qu, static, norm = (a[keep] for a in (pc, cc, time_ns, tr, qu, static, norm))
+        pc, cc, time_ns, tr, qu, static = (a[keep] for a in (pc, cc, time_ns, tr, qu, static))
     for bad in np.flatnonzero(pc == cc)[:1].tolist():
         raise LogError(f"TF transform from frame {names[pc[bad]]!r} to itself", path)
     # group by child (stable: file order within a child), then by time where not in order already
@@ -333,10 +336,11 @@ def tf_tree_coded(names, parent_id, child_id, time_ns, translation_m, quat_xyzw,
             last[-1] = True
             if not last.all():
                 rows = rows[last]
-        if len(rows) == n:  # one edge holds every sample (in order): no copies
-            t_e, tr_e, q_e = time_ns, tr, qu / norm[:, None]
+        if len(rows) == len(time_ns) and (rows[1:] > rows[:-1]).all():  # every sample, in order
+            t_e, tr_e, q_e = time_ns, tr, (qu if own or skipped else qu.copy())
         else:
-            t_e, tr_e, q_e = time_ns[rows], tr[rows], qu[rows] / norm[rows, None]
+            t_e, tr_e, q_e = time_ns[rows], tr[rows], qu[rows]
+        q_e /= np.sqrt(np.einsum("ij,ij->i", q_e, q_e))[:, None]
         edges[c] = TransformSamples(names[parents[0]], c, t_e, tr_e, q_e, is_static)
     return TfTree(edges, skipped, path)
 

@@ -121,14 +121,15 @@ def apply_tf(
     if topics.pose_frame:
         t = flight.cmd_time_ns
         pos, quat, fresh = tree.lookup(topics.pose_frame, t, world, max_age_ns, parameter="pose_frame")
-        keep = np.flatnonzero(fresh)
-        if not len(keep):
+        if not fresh.any():
             raise LogError(
                 f"no command has a fresh TF pose {world} -> {topics.pose_frame} (within {max_age_s:g} s)",
                 path,
                 parameter="pose_frame",
             )
-        changes.update(pose_time_ns=t[keep], pose_position_m=pos[keep], pose_quat_xyzw=quat[keep])
+        if not fresh.all():
+            t, pos, quat = t[fresh], pos[fresh], quat[fresh]
+        changes.update(pose_time_ns=t, pose_position_m=pos, pose_quat_xyzw=quat)
     else:
         resolve_pose = [f for f in resolve_pose if f != world]
         if len(resolve_pose) > 1 or (resolve_pose and len(pose_frames) > 1):

@@ -20,7 +20,7 @@ from functools import cache
 import numpy as np
 
 from ._ros2compat import flat_layout
-from .tf import TfTree, tf_tree, tf_tree_coded
+from .tf import TfTree, tf_tree, tf_tree_coded, usable_transforms
 
 __all__ = [
     "FOXGLOVE_TF_SCHEMAS",
@@ -219,14 +219,13 @@ class TfCollector:
         cid = np.concatenate([p[1] for p in self._parts])
         t = np.concatenate([p[2] for p in self._parts])
         v = np.concatenate([p[3] for p in self._parts])
-        for part in self._parts:  # what tf_tree will skip, counted per topic
-            v7 = part[3]
-            with np.errstate(invalid="ignore", over="ignore"):
-                norm = np.sqrt(np.einsum("ij,ij->i", v7[:, 3:], v7[:, 3:]))
-                good = np.isfinite(v7[:, :3]).all(axis=1) & np.isfinite(norm) & (norm >= 1e-12)
-            if not good.all():
-                self._skip(part[5], "zero or non-finite quaternion or translation", int((~good).sum()))
-        return tf_tree_coded(names, pid, cid, t, v[:, :3], v[:, 3:], static, path)
+        good = []
+        for part in self._parts:  # what the tree skips, counted per topic (part by part: small temporaries)
+            ok = usable_transforms(part[3])
+            good.append(ok)
+            if not ok.all():
+                self._skip(part[5], "zero or non-finite quaternion or translation", int(len(ok) - ok.sum()))
+        return tf_tree_coded(names, pid, cid, t, v[:, :3], v[:, 3:], static, path, good=np.concatenate(good), own=True)
 
 
 def _stamp_ns(sec, nanosec) -> int:
