@@ -732,3 +732,14 @@ def test_lookup_kernel_equals_the_numpy_reference(seed, depth, max_age):
     np.testing.assert_array_equal(fresh, f_ref)
     np.testing.assert_allclose(pos, p_ref, rtol=0, atol=1e-9)
     np.testing.assert_allclose(quat, q_ref, rtol=0, atol=1e-12)
+
+
+def test_a_world_name_missing_from_the_tree_is_the_world(tmp_path):
+    # an sbc-style log (poses in "world") beside an unrelated TF tree: read as before
+    ts = typestore()
+    msgs = [("/tf_static", T0, tf_message(ts, [(T0, "arm_base", "tool", (1, 0, 0), IDENT)]))]
+    msgs += [("/pose", T0 + i * DT, pose_stamped(ts, T0 + i * DT, "world", (i, 0, 0), IDENT)) for i in range(3)]
+    msgs += [("/cmd_vel", T0 + i * DT, twist_stamped(ts, T0 + i * DT, "world", (1, 0, 0))) for i in range(3)]
+    path = write_rosbags_bag(tmp_path / "arm", msgs)
+    flight = read(path, pose="/pose")
+    np.testing.assert_allclose(flight.pose_position_m[:, 0], [0, 1, 2])

@@ -7,8 +7,9 @@
   ``max_age_s``, else it is a stale step.
 * A pose topic (or gate estimates) whose ``header.frame_id`` is neither ``""`` nor the world
   frame is moved to the world frame through the tree at each message's time (a message whose
-  lookup is stale is skipped and counted). Without a tree such a frame is an error, except
-  the names that have always meant the world (``world``, ``map``, ``odom``).
+  lookup is stale is skipped and counted). A frame missing from the tree (or a log without
+  one) is an error, except the names that have always meant the world (``world``, ``map``,
+  ``odom``), which are then read as the world.
 * ``gate_frames``: the TF frames matching the glob are the gates (id: the trailing integer).
   Without gate estimates in the log they are the estimates: a gate whose chain to the world
   is all static is a fixed gate (``FlightLog.fixed_gate_*``, for the whole log), a moving one
@@ -108,7 +109,8 @@ def apply_tf(
             )
         return dataclasses.replace(flight, skipped=dict(sorted(skipped.items())), warnings=tuple(problems))
 
-    resolve_pose = [f for f in _needs_tree(pose_frames)]
+    # a world name the tree does not have is the world, as without a tree (a log's own "world")
+    resolve_pose = [f for f in _needs_tree(pose_frames) if f in tree.frames or f not in LEGACY_WORLD_FRAMES]
     resolve_gate = gate_frame not in ("", "drone", "world")
     world = None
     if uses_tree or resolve_pose or resolve_gate:
