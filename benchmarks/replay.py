@@ -273,12 +273,13 @@ def run_case(encoding: str, n: int, repeat: int, work: Path, map_path: Path) -> 
     warm, _ = _log_for(encoding, work, 2000, "warm")
     replay_log(warm, map_path, out=work / "warm-safe.mcap", topics=topics, force=True)
 
-    runs, grown = [], []
+    runs, cpu, grown = [], [], []
     for _ in range(repeat):
         before = rss_mib()
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         rep = replay_log(log, map_path, out=out, topics=topics, force=True)
         runs.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)  # all threads of the process: less sensitive to a loaded machine
         grown.append(rss_mib() - before)
         assert rep.steps == n, rep.steps
 
@@ -313,7 +314,7 @@ def run_case(encoding: str, n: int, repeat: int, work: Path, map_path: Path) -> 
     )
     for i, v in enumerate(runs):
         print(
-            f"replay_log end to end, run {i + 1}: {v:6.2f} s = {n / v:9,.0f} steps/s"
+            f"replay_log end to end, run {i + 1}: {v:6.2f} s = {n / v:9,.0f} steps/s, CPU {cpu[i]:6.2f} s"
             f" (process grew by {grown[i]:4.0f} MiB)"
         )
     later = runs[1:] or runs
