@@ -743,3 +743,17 @@ def test_a_world_name_missing_from_the_tree_is_the_world(tmp_path):
     path = write_rosbags_bag(tmp_path / "arm", msgs)
     flight = read(path, pose="/pose")
     np.testing.assert_allclose(flight.pose_position_m[:, 0], [0, 1, 2])
+
+
+def test_hostile_tf_inputs_are_bounded(monkeypatch):
+    import sbc_cli.logs.tf as tf
+
+    monkeypatch.setattr(tf, "MAX_TF_FRAMES", 3)
+    with pytest.raises(LogError, match="names 4 frames"):
+        tree_of([("world", "a", 0, (0, 0, 0), IDENT, True), ("b", "c", 0, (0, 0, 0), IDENT, True)])
+    from sbc_cli.logs.tf_messages import _json_rows
+
+    big = {"timestamp": {"sec": 10**30, "nsec": 0}, "parent_frame_id": "a", "child_frame_id": "b"}
+    big.update(translation={"x": 0, "y": 0, "z": 0}, rotation={"x": 0, "y": 0, "z": 0, "w": 1})
+    with pytest.raises(ValueError, match="out of range"):
+        _json_rows(big)

@@ -45,6 +45,7 @@ from ..frames import (
 
 __all__ = [
     "DEFAULT_WORLD_FRAMES",
+    "MAX_TF_FRAMES",
     "TfTree",
     "TransformSamples",
     "gate_frames_matching",
@@ -56,6 +57,8 @@ __all__ = [
 #: the world frame when none is named: the first of these the tree has (else its one root)
 DEFAULT_WORLD_FRAMES = ("world", "map")
 _MIN_QUAT_NORM = 1e-12
+#: frames a tree may name (an edge costs a Python step to build): more is a crafted or broken log
+MAX_TF_FRAMES = 100_000
 _TRAILING_INT = re.compile(r"(\d+)$")
 _BLOCK = 1 << 16  # queries composed at once: the temporaries stay small
 
@@ -308,6 +311,8 @@ def tf_tree_coded(
     if skipped:
         keep = np.flatnonzero(good)
         pc, cc, time_ns, tr, qu, static = (a[keep] for a in (pc, cc, time_ns, tr, qu, static))
+    if len(names) > MAX_TF_FRAMES:
+        raise LogError(f"the TF tree names {len(names)} frames (limit {MAX_TF_FRAMES}): not a TF tree", path)
     for bad in np.flatnonzero(pc == cc)[:1].tolist():
         raise LogError(f"TF transform from frame {names[pc[bad]]!r} to itself", path)
     # group by child (stable: file order within a child), then by time where not in order already

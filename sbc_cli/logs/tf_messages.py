@@ -229,7 +229,10 @@ class TfCollector:
 
 
 def _stamp_ns(sec, nanosec) -> int:
-    return int(sec) * _NS + int(nanosec)
+    sec, nanosec = int(sec), int(nanosec)
+    if not (-(2**31) <= sec < 2**32 and 0 <= nanosec < 2**32):  # what ROS and Foxglove stamps can hold
+        raise ValueError(f"timestamp {sec} s {nanosec} ns out of range")
+    return sec * _NS + nanosec
 
 
 def _cdr_rows(payload) -> list[tuple]:
