@@ -540,6 +540,21 @@ def replay_cmd(
             "what * matched). [default: /perception/gate]",
         ),
     ] = None,
+    # TF trees (issue 13, item 2): list options so that a second value is refused, not kept silently
+    pose_frame: Annotated[
+        list[str] | None,
+        typer.Option("--pose-frame", help="The drone pose is the TF transform world -> this frame (e.g. base_link)."),
+    ] = None,
+    gate_frames: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--gate-frames", help="TF frames that are the gates, a glob (e.g. 'gate_*'; id: trailing integer)."
+        ),
+    ] = None,
+    world_frame: Annotated[
+        list[str] | None,
+        typer.Option("--world-frame", help="TF world frame (default: world, else map, else the tree's root)."),
+    ] = None,
     truth_topic: Annotated[
         list[str] | None, typer.Option("--truth-topic", help="True gate poses. [default: /truth/gates]")
     ] = None,
@@ -599,6 +614,9 @@ def replay_cmd(
         truth=truth_topic or None,
         cmd_field=cmd_field,
         time_source=time_source,
+        pose_frame=_one("--pose-frame", pose_frame, None),
+        gate_frames=_one("--gate-frames", gate_frames, None),
+        world_frame=_one("--world-frame", world_frame, None),
     )
     disable = as_json or not err_console.is_terminal
     with render.progress_bar("replaying", err_console, disable=disable, counts=True) as bar:

@@ -99,6 +99,10 @@ PARAMETER_FLAGS: dict[str, dict[str, str]] = {
         "cmd_frame": "--cmd-frame",
         # message types and times (s5-msgs)
         "cmd_field": "--cmd-field",
+        # TF (issue 13, item 2)
+        "pose_frame": "--pose-frame",
+        "gate_frames": "--gate-frames",
+        "world_frame": "--world-frame",
         "time_source": "--time",
         "max_age_s": "--max-age-s",
         "body": "--body",

@@ -18,7 +18,8 @@ The format is documented in ``docs/log-format.md``. Import from here; the module
 
 from .bag import LogSource, resolve_log
 from .inspect import inspect_log
-from .reader import iter_log_messages, read_log
+from .messages import iter_log_messages
+from .reader import read_log
 from .scan import MAX_CHUNK_BYTES, MAX_CHUNK_RATIO, summary_message_counts
 from .schemas import BOUNDS_METADATA, JSON_SCHEMAS, ROS2_MSGDEFS, load_schema
 from .types import (

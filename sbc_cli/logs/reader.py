@@ -1,4 +1,4 @@
-"""Reading flight logs: :func:`read_log` (whole arrays) and :func:`iter_log_messages`.
+"""Reading flight logs into whole arrays: :func:`read_log` (message by message: :mod:`.messages`).
 
 In short (``docs/log-format.md`` has the details), a log holds the drone pose, the
 policy's velocity command, the perceived pose of the next gate (with its error bounds)
@@ -26,8 +26,8 @@ quaternions are ``(x, y, z, w)``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Iterable, Iterator
 from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -50,7 +50,7 @@ from .rows import (
     stamp_ns,
     truth_rows,
 )
-from .scan import MessageBatch, Scan, first_seen, report_problems, summary_message_counts
+from .scan import MessageBatch, Scan, first_seen, summary_message_counts
 from .schemas import (
     BOUNDS_METADATA,
     ROLE_TYPES,
@@ -60,9 +60,12 @@ from .schemas import (
     matches_gate_topic,
     mavros_command_frame,
 )
-from .types import DEFAULT_TOPICS, ChannelInfo, FlightLog, LogMessage, LogTopics
+from .tf_flight import apply_tf
+from .tf_messages import TfCollector, pose_frame_id
+from .topic_rows import TopicRows
+from .types import DEFAULT_TOPICS, ChannelInfo, FlightLog, LogTopics
 
-__all__ = ["iter_log_messages", "read_log"]
+__all__ = ["read_log"]
 
 _NS = 1_000_000_000
 TIME_SOURCES = ("log", "stamp")
@@ -73,154 +76,10 @@ _SAME_TIME_ROLES = ("gate", "truth")
 _MALFORMED = (ValueError, KeyError, TypeError, AttributeError, OverflowError)
 
 
-def iter_log_messages(
-    path: str | Path,
-    *,
-    topics: Iterable[str] | None = None,
-    decode: bool = True,
-    strict: bool = False,
-    report: list[str] | None = None,
-    fast: bool = True,
-) -> Iterator[LogMessage]:
-    """Yield every message of a log in file order, with its channel, for copying.
-
-    Parameters
-    ----------
-    path : str or Path
-        A .mcap, a .db3, a rosbag2 folder or its metadata.yaml (see :func:`.bag.resolve_log`):
-        the files of a bag are read in order, as one log; each message's ``channel`` is its
-        file's channel (ids are per file).
-    topics : iterable of str, optional
-        Only these topics (default: all).
-    decode : bool
-        Decode payloads (JSON to dict, CDR to a ROS 2 message object). A message that
-        cannot be decoded is still yielded, with ``payload`` None.
-    strict : bool
-        Raise :class:`LogError` (after yielding what was readable) if the file is
-        truncated or damaged, instead of warning.
-    report : list of str, optional
-        If given, problems are appended to it instead of being warned about.
-    fast : bool
-        Scan chunks with the compiled record kernel (False: record by record; the same
-        messages, for testing).
-
-    Yields
-    ------
-    LogMessage
-    """
-    wanted = None if topics is None else set(topics)
-    for file, scan in scans(resolve_log(path), fast=fast):
-        yield from _file_messages(file, scan, wanted, decode, strict, report)
-
-
-def _file_messages(path: Path, scan, wanted, decode: bool, strict: bool, report) -> Iterator[LogMessage]:
-    """The messages of one storage file (see :func:`iter_log_messages`)."""
-    decoders = _Decoders(scan)
-    infos: dict[int, ChannelInfo] = {}
-    undecodable = 0
-    new = tuple.__new__  # LogMessage(...) without the keyword-argument overhead
-    for batch in scan.batches():
-        if type(batch) is MessageBatch:
-            batch = batch.tuples()
-        for channel_id, log_time, data, publish_time, sequence in batch:
-            info = infos.get(channel_id)
-            if info is None:
-                info = infos[channel_id] = scan.channel_info(channel_id)
-            if wanted is not None and info.topic not in wanted:
-                continue
-            payload = None
-            if decode:
-                try:
-                    payload = decoders.decode(channel_id, data)
-                except ValueError:
-                    undecodable += 1
-            message = (
-                info.topic,
-                log_time,
-                info.schema_name,
-                info.message_encoding,
-                payload,
-                publish_time,
-                sequence,
-                data,
-                info,
-            )
-            yield new(LogMessage, message)
-    problems = scan.warnings()
-    if undecodable:
-        problems.insert(0, f"{undecodable} messages could not be decoded (payload None)")
-    report_problems(problems, strict, path, report)
-
-
-class _Topic:
-    """What read_log keeps of one topic: counts, the last time, and the rows read."""
-
-    __slots__ = ("topic", "role", "count", "last_time", "rows", "times", "frames", "blocks", "buffer", "filled")
-
-    def __init__(self, topic: str, role: str | None, capacity: int = 0):
-        self.topic, self.role = topic, role
-        self.count = 0
-        self.last_time: int | None = None
-        self.rows: list = []  # rows and times of single messages, before ``blocks``
-        self.times: list[int] = []
-        self.frames: set[str] = set()
-        self.blocks: list[tuple[np.ndarray, np.ndarray]] = []  # (times (n,), rows (n, W))
-        # (times, rows) sized from the summary's message count, filled in order: the rows
-        # are copied once, and the whole log's rows never exist twice (blocks + concatenation)
-        self.buffer: tuple[np.ndarray, np.ndarray] | None = None
-        self.filled = 0
-        if capacity > 0 and role in ROW_WIDTH and role != "truth":  # truth: several rows a message
-            try:
-                self.buffer = (np.empty(capacity, np.int64), np.empty((capacity, ROW_WIDTH[role])))
-            except MemoryError:  # an implausible count: grow block by block instead
-                self.buffer = None
-
-    def add(self, times: np.ndarray, rows: np.ndarray) -> None:
-        """Append a block of messages (times (n,), rows (n, W)), after the single rows."""
-        self.flush()
-        self._put(times, rows)
-
-    def flush(self) -> None:
-        """Move the single rows into the block store (before a block is appended)."""
-        if self.rows:
-            width = ROW_WIDTH[self.role]
-            rows = np.asarray(self.rows, dtype=float).reshape(-1, width)
-            times = np.asarray(self.times, dtype=np.int64)
-            self.rows, self.times = [], []
-            self._put(times, rows)
-
-    def _put(self, times: np.ndarray, rows: np.ndarray) -> None:
-        n, buffer = len(times), self.buffer
-        if buffer is not None:
-            if self.filled + n <= len(buffer[0]):
-                buffer[0][self.filled : self.filled + n] = times
-                buffer[1][self.filled : self.filled + n] = rows
-                self.filled += n
-                return
-            # more messages than the summary said: go on block by block
-            self.blocks.append((buffer[0][: self.filled], buffer[1][: self.filled]))
-            self.buffer = None
-        self.blocks.append((times, np.ascontiguousarray(rows)))  # not a view holding a wider array
-
-    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        """All times (n,) int64 and rows (n, W) read, in order."""
-        self.flush()
-        width = ROW_WIDTH[self.role]
-        if self.buffer is not None:
-            times, rows = self.buffer[0][: self.filled], self.buffer[1][: self.filled]
-            if 2 * self.filled < len(self.buffer[0]):  # far fewer than announced: do not keep the rest
-                times, rows = times.copy(), rows.copy()
-            return times, rows
-        if not self.blocks:
-            return np.zeros(0, np.int64), np.empty((0, width))
-        times = np.concatenate([t for t, _ in self.blocks])
-        return times, np.concatenate([r for _, r in self.blocks]).reshape(-1, width)
-
-
 class _Route(NamedTuple):
     """How the messages of one channel are read: None role: counted, not read."""
 
-    topic: _Topic
+    topic: TopicRows
     role: str | None
     kind: str | None = None  # the canonical type name
     decode: Any = None  # the channel's decoder
@@ -228,6 +87,8 @@ class _Route(NamedTuple):
     fast: bool = False  # the column reader may read it (one row a message, the standard fields)
     frame: str | None = None  # the command frame given or implied by the topic (mavros), over the messages'
     gate_id: int | None = None  # the gate id the topic carries (per-gate topics)
+
+    tf: Any = None  # how the channel feeds the TF tree (tf_messages), if it does
 
 
 def _one_row(fn):
@@ -264,8 +125,18 @@ def _summary_counts(source: LogSource) -> dict[str, int]:
 class _LogReader:
     """One :func:`read_log`: a :class:`Scan` of the file, routed topic by topic."""
 
-    def __init__(self, path: Path, topics: LogTopics, strict: bool, fast: bool, cmd_frame: str | None = None):
-        self.path, self.topics, self.strict, self.fast = path, topics, strict, fast
+    def __init__(
+        self,
+        path: Path,
+        topics: LogTopics,
+        strict: bool,
+        fast: bool,
+        cmd_frame: str | None = None,
+        max_age_s: float = 0.25,
+    ):
+        self.path, self.topics, self.strict, self.fast, self.max_age_s = path, topics, strict, fast, max_age_s
+        self.tf = TfCollector(topics.tf_topics, topics.time_source, fast)
+        self.pose_frames: dict[int, str | None] = {}  # pose channel -> its first message's frame_id
         if topics.time_source not in TIME_SOURCES:
             raise InputError(
                 f"time_source must be 'log' or 'stamp', got {topics.time_source!r}", parameter="time_source"
@@ -297,7 +168,9 @@ class _LogReader:
         self.file_warnings: list[str] = []  # of the files read, each named when there are several
         self.channels: dict[tuple, ChannelInfo] = {}  # of every file, one per topic/schema/encoding/metadata
         self.metadata: dict[str, dict[str, str]] = {}
-        self.roles = {"pose": topics.pose, "command": topics.command}
+        self.roles = (
+            {"command": topics.command} if topics.pose_frame else {"pose": topics.pose, "command": topics.command}
+        )
         if self.gate_patterns:
             self.roles["gate"] = ", ".join(self.gate_patterns)
         if topics.truth:
@@ -306,7 +179,7 @@ class _LogReader:
         self.skipped: dict[str, int] = {}
         self.reasons: dict[str, str] = {}  # topic -> why its first message was skipped
         self.topic_problems: dict[str, str] = {}  # topic -> a problem of the topic (TopicProblem)
-        self.per_topic: dict[str, _Topic] = {}  # in the order topics are first seen
+        self.per_topic: dict[str, TopicRows] = {}  # in the order topics are first seen
         self.schema_of: dict[str, str] = {}  # topic -> canonical type
         self.command_info: ChannelInfo | None = None
         # per channel id; forgotten when channels are (re)defined (an id may then name
@@ -368,17 +241,20 @@ class _LogReader:
                 role = "gate"
             # an announced count beyond one message per 16 bytes of file is not believed
             capacity = min(self.hints.get(topic, 0), self.file_size // 16) if role is not None else 0
-            acc = self.per_topic[topic] = _Topic(topic, role, capacity)
+            acc = self.per_topic[topic] = TopicRows(topic, role, capacity)
         role = acc.role
         if role is None:
-            route = _Route(acc, None)
+            tf = self.tf.channel(self.scan.channel_info(channel_id))
+            if tf is not None:
+                tf.decode = self.decoders.decoder(channel_id)
+            route = _Route(acc, None, tf=tf)
         else:
             kind = self._check(channel_id, topic, role)
             route = self._reading(acc, role, kind, self.decoders.decoder(channel_id))
         self.routes[channel_id] = route
         return route
 
-    def _reading(self, acc: _Topic, role: str, kind: str, decode) -> _Route:
+    def _reading(self, acc: TopicRows, role: str, kind: str, decode) -> _Route:
         """The route of a topic read for ``role``: its row reader, and whether the column reader applies."""
         topic = acc.topic
         if role == "pose":
@@ -440,6 +316,15 @@ class _LogReader:
             known = self.cdr_ok[channel_id] = channel.message_encoding == "cdr" and cdr_standard(kind, schema)
         return known
 
+    def _pose_frame(self, channel_id: int, route: _Route, data: bytes) -> None:
+        """Keep the ``header.frame_id`` of a pose channel's first message (TF may move it to the world)."""
+        frame = None
+        try:
+            frame = pose_frame_id(route.kind, route.decode(data))
+        except Exception:  # noqa: BLE001 - a broken first message: it is skipped and counted by _take
+            pass
+        self.pose_frames[channel_id] = frame
+
     # -- per message (the reference)
     def _skip(self, topic: str, why: str) -> None:
         self.skipped[topic] = self.skipped.get(topic, 0) + 1
@@ -498,6 +383,8 @@ class _LogReader:
             acc = route.topic
             acc.count += 1
             if route.role is None:
+                if route.tf is not None:
+                    self.tf.add_message(route.tf, data, log_time)
                 continue
             # time order is checked on every message, readable or not
             previous = acc.last_time
@@ -506,6 +393,8 @@ class _LogReader:
             ):
                 raise self._order_error(acc, acc.count - 1, log_time, previous)
             acc.last_time = log_time
+            if route.role == "pose" and channel_id not in self.pose_frames:
+                self._pose_frame(channel_id, route, data)
             new, frame, why, time = self._take(route, data, log_time)
             if why is not None:
                 self._skip(acc.topic, why)
@@ -549,6 +438,8 @@ class _LogReader:
             route.topic.count += len(sel)
             if route.role is not None:
                 self._read_channel(batch, route, sel)
+            elif route.tf is not None:
+                self.tf.add_batch(route.tf, batch.buf, batch.start[sel], batch.end[sel], batch.log_time[sel])
         return True
 
     def _read_channel(self, batch: MessageBatch, route: _Route, sel: np.ndarray) -> None:
@@ -558,6 +449,9 @@ class _LogReader:
         acc.last_time = int(times[-1])
         starts, ends = batch.start[sel], batch.end[sel]
         data = batch.data
+        cid = int(batch.channel[sel[0]])
+        if role == "pose" and cid not in self.pose_frames:
+            self._pose_frame(cid, route, data[int(starts[0]) : int(ends[0])])
         is_json = json_fields(kind) is not None
         if not route.fast or (self.stamped and is_json):  # message by message (JSON stamps: not in the tries)
             for t, a, b in zip(times.tolist(), starts.tolist(), ends.tolist()):
@@ -616,7 +510,7 @@ class _LogReader:
             acc.add(times[keep], rows[keep])
 
     @staticmethod
-    def _time_error(acc: _Topic, times: np.ndarray, role: str) -> int:
+    def _time_error(acc: TopicRows, times: np.ndarray, role: str) -> int:
         """Index of the first message of ``times`` (after the topic's last) out of order, or -1."""
         before = acc.last_time is not None
         if before and acc.last_time > int(times[0]):
@@ -627,7 +521,7 @@ class _LogReader:
             return -1
         return int(np.argmax(bad)) + (0 if before else 1)  # d[j] compares message j (+1)
 
-    def _order_error(self, acc: _Topic, index: int, time_ns: int, previous: int) -> LogError:
+    def _order_error(self, acc: TopicRows, index: int, time_ns: int, previous: int) -> LogError:
         return LogError(
             f"time does not increase on {acc.topic}: message {index} at "
             f"{_fmt_ns(time_ns)} follows message {index - 1} at {_fmt_ns(previous)}",
@@ -641,7 +535,7 @@ class _LogReader:
         rows = {role: np.empty((0, ROW_WIDTH[role])) for role in roles}
         times = {role: np.zeros(0, np.int64) for role in roles}
         frames: dict[str, set[str]] = {role: set() for role in roles}
-        read: dict[str, list[_Topic]] = {role: [] for role in roles}
+        read: dict[str, list[TopicRows]] = {role: [] for role in roles}
         for acc in self.per_topic.values():
             if acc.role is not None:
                 read[acc.role].append(acc)
@@ -664,6 +558,8 @@ class _LogReader:
         damage = "; ".join(self.file_warnings)
         damage = f"; the file is damaged: {damage}" if damage else ""
         for role in ("pose", "command", "gate"):
+            if role == "gate" and topics.gate_frames:
+                continue  # the gates may all be TF frames
             if role in roles and not read[role] and not (role != "gate" and roles[role] in counts):
                 listed = ", ".join(sorted(counts)) or "none"
                 what = "velocity commands" if role == "command" else f"{role} messages"
@@ -698,7 +594,7 @@ class _LogReader:
         if self.strict and problems:
             raise LogError("; ".join(problems), path)
 
-        pose, cmd = rows["pose"], rows["command"]
+        pose, cmd = rows.get("pose", np.empty((0, 7))), rows["command"]
         gate = rows.get("gate", np.empty((0, 12)))
         truth = rows.get("truth", np.empty((0, 8)))
         metadata = self.metadata
@@ -715,9 +611,9 @@ class _LogReader:
             truth = np.asarray([latest[k] for k in sorted(latest)])
         command_info = self.command_info
         assert command_info is not None
-        return FlightLog(
+        flight = FlightLog(
             path=path,
-            pose_time_ns=np.asarray(times["pose"], dtype=np.int64),
+            pose_time_ns=np.asarray(times.get("pose", []), dtype=np.int64),
             pose_position_m=pose[:, 0:3],
             pose_quat_xyzw=pose[:, 3:7],
             cmd_time_ns=np.asarray(times["command"], dtype=np.int64),
@@ -743,8 +639,17 @@ class _LogReader:
             cmd_frame_id=self.cmd_frame_id or "",
             cmd_type=self.schema_of.get(topics.command, ""),
         )
+        tree = self.tf.tree(path)
+        for topic, schema in sorted(self.tf.ignored.items()):
+            problems.append(f"TF topic {topic} has type {schema!r}, not tf2_msgs/msg/TFMessage: not read")
+        if self.strict and self.tf.skipped:
+            topic = min(self.tf.skipped)
+            raise LogError(f"skipped {self.tf.skipped[topic]} messages on {topic}: {self.tf.reasons[topic]}", path)
+        flight = dataclasses.replace(flight, warnings=tuple(problems))
+        pose_frames = {f for f in self.pose_frames.values() if f is not None}
+        return apply_tf(flight, tree, topics, pose_frames, self.max_age_s, self.tf.skipped, self.tf.reasons)
 
-    def _check_stamps(self, acc: _Topic, times: np.ndarray) -> None:
+    def _check_stamps(self, acc: TopicRows, times: np.ndarray) -> None:
         """With time_source 'stamp': the stamps of a topic must increase as its log times do."""
         d = np.diff(times)
         bad = (d < 0) if acc.role in _SAME_TIME_ROLES else (d <= 0)
@@ -766,6 +671,7 @@ def read_log(
     strict: bool = False,
     fast: bool = True,
     cmd_frame: str | None = None,
+    max_age_s: float = 0.25,
 ) -> FlightLog:
     """Read a flight log into whole arrays.
 
@@ -786,6 +692,12 @@ def read_log(
     cmd_frame : {"world", "body"}, optional
         The frame of the commands, over what the messages say (an unstamped ``Twist`` is in
         the body frame unless this says otherwise; mavros' setpoint topics are in the world).
+    max_age_s : float
+        The staleness limit of TF lookups (:mod:`.tf`; the replay passes its own).
+
+    TF trees (``/tf``, ``/tf_static``, Foxglove FrameTransforms) are read whenever the log has
+    them, and applied as :mod:`.tf_flight` says (``topics.pose_frame``, ``gate_frames``,
+    ``world_frame``; poses in another frame than the world's).
 
     Returns
     -------
@@ -797,7 +709,11 @@ def read_log(
         Not an MCAP or rosbag2 file; a bag that cannot be read (see :func:`.bag.resolve_log`;
         the message names the file); a needed topic is missing (the message lists the topics present);
         a topic has an unknown schema or encoding; the log has no commands; times go
-        backwards on a topic; a chunk declares an absurd decompressed size.
+        backwards on a topic; a chunk declares an absurd decompressed size; a TF cycle, a
+        frame with two parents, a frame missing from the tree (the message names the frames).
     """
+    max_age_s = float(max_age_s)
+    if not (math.isfinite(max_age_s) and max_age_s > 0):
+        raise InputError(f"max_age_s must be > 0, got {max_age_s}", parameter="max_age_s")
     path = Path(path)
-    return _LogReader(path, topics, strict, fast, cmd_frame).read()
+    return _LogReader(path, topics, strict, fast, cmd_frame, max_age_s).read()

@@ -33,6 +33,11 @@ class LogTopics(NamedTuple):
     the command's 3-vector (``"twist.linear"``, ``"velocity"``) in messages of any type.
     ``time_source``: ``"log"`` (MCAP log time) or ``"stamp"`` (the messages' own ``header.stamp``,
     px4 ``timestamp``).
+    TF (:mod:`sbc_cli.logs.tf`): ``pose_frame`` set, the drone pose is the transform
+    world -> ``pose_frame`` at the command times (``pose`` is not read); ``gate_frames``, a
+    glob of TF frames that are the gates (id: the trailing integer); ``world_frame`` (None:
+    ``world``, else ``map``, else the tree's root); ``tf_topics``, the TFMessage topics
+    (a topic named ``.../tf_static`` is latched).
     """
 
     pose: str = "/drone/pose"
@@ -41,6 +46,10 @@ class LogTopics(NamedTuple):
     truth: str | None = "/truth/gates"
     cmd_field: str | None = None
     time_source: str = "log"
+    pose_frame: str | None = None
+    gate_frames: str | None = None
+    world_frame: str | None = None
+    tf_topics: tuple[str, ...] = ("/tf", "/tf_static")
 
 
 class OutputTopics(NamedTuple):

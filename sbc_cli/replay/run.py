@@ -184,7 +184,8 @@ def replay_log(
     topics : LogTopics, optional
     config : FilterConfig, optional
     max_age_s : float
-        Staleness limit of poses and gate estimates (see :mod:`.align`).
+        Staleness limit of poses and gate estimates (see :mod:`.align`), and of TF lookups
+        (:mod:`sbc_cli.logs.tf`).
     body : BodyShape, optional
         The drone body for the ground-truth check (needs the true gate poses in the log).
     closed_loop : bool
@@ -220,9 +221,11 @@ def replay_log(
     loaded: dict = {}  # the maps are read (and checked) before the log, as with one map
     load_maps(map_paths, needed, DistanceMap.load, loaded)
     if track_read is not None:
-        flight = flight_with_track(_read_gates_optional(log_path, topics, read_log, cmd_frame), track_read)
+        flight = flight_with_track(_read_gates_optional(log_path, topics, read_log, cmd_frame, max_age_s), track_read)
     else:
-        flight = read_log(log_path, topics, cmd_frame=cmd_frame)
+        flight = read_log(
+            log_path, topics, cmd_frame=cmd_frame, max_age_s=max_age_s
+        )  # TF lookups go stale as align's poses do
     used = {flight.gate_map.get(int(g), "") for g in np.union1d(flight.gate_id, flight.fixed_gate_id)} or {""}
     check_maps_given(map_paths, {name: None for name in used})  # an estimated gate the track does not list
     dmap = load_maps(map_paths, used, DistanceMap.load, loaded)
@@ -274,16 +277,16 @@ def replay_log(
     return rep
 
 
-def _read_gates_optional(log_path, topics, read_log, cmd_frame=None):
+def _read_gates_optional(log_path, topics, read_log, cmd_frame=None, max_age_s=0.25):
     """``read_log``, where the track says where the gates are: a log without the gate topic is read without it."""
     from ..errors import LogError
 
     try:
-        return read_log(log_path, topics, cmd_frame=cmd_frame)
+        return read_log(log_path, topics, cmd_frame=cmd_frame, max_age_s=max_age_s)
     except LogError as e:
         if topics.gate is None or not e.detail.startswith("no gate messages"):
             raise
-    return read_log(log_path, topics._replace(gate=None), cmd_frame=cmd_frame)
+    return read_log(log_path, topics._replace(gate=None), cmd_frame=cmd_frame, max_age_s=max_age_s)
 
 
 def map_paths_by_name(map_path) -> dict[str, Path]:
