@@ -22,6 +22,7 @@ from .errors import InputError
 __all__ = [
     "GatePose",
     "rotation_from_quaternion",
+    "usable_quaternions",
     "WXYZ_COLUMNS_OF_XYZW",
     "quaternion_wxyz_from_xyzw",
     "quaternion_xyzw_from_wxyz",
@@ -51,12 +52,31 @@ def _as_vectors(x, name: str, size: int) -> np.ndarray:
     return a
 
 
+def _quaternion_norm(q: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.einsum("...k,...k->...", q, q))
+
+
+def usable_quaternions(q) -> np.ndarray:
+    """1e-12 <= |q| < inf for each quaternion of q (..., 4) (either order): (...,) bool.
+
+    The others (NaN or infinite entries, zero length, a length whose square overflows) do not
+    describe a rotation: readers skip and count them.
+    """
+    q = np.asarray(q, dtype=float)
+    with np.errstate(over="ignore", invalid="ignore"):
+        nrm = _quaternion_norm(q)
+    return np.isfinite(nrm) & (nrm >= _MIN_QUAT_NORM)
+
+
 def _normalised_quaternion(q) -> np.ndarray:
-    """q / |q| for q (..., 4); InputError if any |q| < 1e-12 or any entry is NaN/inf."""
+    """q / |q| for q (..., 4); InputError if any |q| < 1e-12, |q|^2 overflows or any entry is NaN/inf."""
     q = _as_vectors(q, "quaternion_wxyz", 4)
-    nrm = np.sqrt(np.einsum("...k,...k->...", q, q))
+    with np.errstate(over="ignore"):
+        nrm = _quaternion_norm(q)
     if (nrm < _MIN_QUAT_NORM).any():
         raise InputError("quaternion_wxyz has zero length; it does not describe a rotation")
+    if not np.isfinite(nrm).all():  # entries beyond 1e154: the normalised quaternion would be zero
+        raise InputError("quaternion_wxyz is too long to normalise (entries beyond 1e154)")
     return q / nrm[..., None]
 
 

@@ -1130,8 +1130,8 @@ def test_kernel_rows_are_the_python_rows(topic):
 
 
 def test_log_times_up_to_int64_max(tmp_path):
-    """Times just below 2**63 (int64 columns) read the same; at or past it both readers
-    raise the same OverflowError (the reference does too: see the report)."""
+    """Times just below 2**63 (int64 columns) read the same; a message at or past it is
+    skipped and counted by both readers (and by every scan)."""
     top = (1 << 63) - 1
     msgs = [
         (tp, top - 10 * DT + k * DT + j, clean(tp, T0, seed=k))
@@ -1145,8 +1145,10 @@ def test_log_times_up_to_int64_max(tmp_path):
         assert exc is None and log.gate_time_ns[-1] == top
         same_scans(path, tmp_path)
         path = write_log(tmp_path / "log.mcap", msgs + [(POSE, top + 5, clean(POSE, T0))], chunk_size=chunk_size)
-        _, exc = both(path)
-        assert isinstance(exc, OverflowError)
+        late, exc = both(path)
+        assert exc is None and np.array_equal(late.pose_time_ns, log.pose_time_ns)
+        past = "skipped 1 messages with log times past the int64 nanoseconds range (2**63 ns, the year 2262)"
+        assert late.warnings == (*log.warnings, past)
         same_scans(path, tmp_path)
 
 

@@ -698,7 +698,8 @@ def test_non_finite_steps_are_skipped_and_counted(tmp_path, bad):
     path = _raw_json_log(tmp_path / "a.mcap", out)
     log = read_log(path)
     assert len(log.pose_time_ns) == 4 and log.skipped == {"/drone/pose": 2}
-    assert log.warnings == ("skipped 2 messages on /drone/pose: non-finite values",)
+    first = f"message 1 at {(T0 + DT) / 1e9:.9f} s"
+    assert log.warnings == (f"skipped 2 messages on /drone/pose: non-finite values (the first: {first})",)
     assert np.isfinite(log.pose_position_m).all()
     np.testing.assert_array_equal(log.pose_time_ns, T0 + DT * np.array([0, 2, 4, 5]))
     with pytest.raises(LogError, match="skipped 2 messages"):
@@ -1184,12 +1185,13 @@ def test_non_finite_and_malformed_skips_keep_the_first_reason(tmp_path):
         if topic == "/policy/cmd" and t == T0 + 3 * DT:
             data = b"[1, 2]"
         if topic == "/perception/gate" and t == T0 + 2 * DT:
-            data = data.replace(b'"gate_id": 0', b'"gate_id": 1e400')  # int(inf)
+            data = data.replace(b'"gate_id": 0', b'"gate_id": "x"')
         out.append((topic, schema, data, t))
     log = read_log(_raw_json_log(tmp_path / "a.mcap", out))
     assert log.skipped == {"/policy/cmd": 2, "/perception/gate": 1}
     assert log.warnings[0].startswith("skipped 1 messages on /perception/gate: malformed message (")
-    assert log.warnings[1] == "skipped 2 messages on /policy/cmd: non-finite values"
+    first = f"message 1 at {(T0 + DT) / 1e9:.9f} s"
+    assert log.warnings[1] == f"skipped 2 messages on /policy/cmd: non-finite values (the first: {first})"
     np.testing.assert_array_equal(log.cmd_time_ns, T0 + DT * np.array([0, 2, 4, 5]))
 
 

@@ -1,7 +1,8 @@
 """Numba kernels on MCAP message records: whole chunks at a time, no Python per message.
 
 * :func:`scan_records`: the records of a decompressed chunk (framing as MCAP defines it);
-  the caller (:mod:`.scan`) falls back to mcap's record parser when it reports damage.
+  the caller (:mod:`.scan`) falls back to mcap's record parser when it reports damage;
+  :func:`count_records` only counts them.
 * :func:`pack_records` / :func:`gather_records` / :func:`render_records`: message records
   of payloads, of copied records and of templated JSON payloads, into one buffer.
 * :func:`format_ints`: decimal texts of integers, for the templates.
@@ -16,6 +17,8 @@ from ._bytes_kernels import copy_bytes
 
 __all__ = [
     "SCAN_OK",
+    "SCAN_TOO_MANY",
+    "count_records",
     "format_ints",
     "gather_records",
     "pack_records",
@@ -30,6 +33,7 @@ SCAN_OK = 0
 SCAN_STRAY = 1  # fewer than 9 bytes left
 SCAN_LONG = 2  # a record longer than what is left
 SCAN_SHORT_MESSAGE = 3  # a message record shorter than its 22 bytes of fields
+SCAN_TOO_MANY = 4  # more records than the caller allows: nothing allocated
 
 
 @njit(cache=True, _nrt=False)
@@ -70,18 +74,32 @@ def _walk(buf):
 
 
 @njit(cache=True, nogil=True)
-def scan_records(buf):
+def count_records(buf):
+    """(records, stop code, stop offset) of the record framing of ``buf`` (uint8): the records
+    that fit whole, why the walk stopped (``SCAN_OK`` at the end) and where; nothing allocated."""
+    return _walk(buf)
+
+
+@njit(cache=True, nogil=True)
+def scan_records(buf, max_records):
     """Walk the records of decompressed chunk data ``buf`` (uint8).
 
     Returns ``(n, opcode, start, length, channel, sequence, log_time, publish_time, code,
     stop)``: for the first ``n`` records their opcode, the offset of the record (its
     opcode byte), the body length, and for message records the four fixed fields (zero
     for other records); ``code`` is ``SCAN_OK`` if the records tile ``buf`` exactly, else
-    why the walk stopped at offset ``stop``. Log times are uint64 as in the file.
+    why the walk stopped at offset ``stop``. Log times are uint64 as in the file. More
+    than ``max_records`` records: ``SCAN_TOO_MANY`` with ``n`` the count and empty arrays
+    (the arrays take 57 bytes a record, and a record may be 9 bytes).
     """
     # two passes, so that no array is reallocated in the loop (numba then refcounts it
     # on every iteration)
     n, code, stop = _walk(buf)
+    if n > max_records:
+        code = SCAN_TOO_MANY
+        z = np.zeros(0, np.int64)
+        u = np.zeros(0, np.uint64)
+        return n, np.zeros(0, np.uint8), z, z, z, z, u, u, code, stop
     opcode = np.empty(n, np.uint8)
     start = np.empty(n, np.int64)
     length = np.empty(n, np.int64)

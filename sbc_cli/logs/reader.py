@@ -35,19 +35,41 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..errors import LogError
+from ..frames import usable_quaternions
 from .columns import cdr_rows, cdr_standard, json_fields, json_rows
 from .rows import ROW_WIDTH, command_row, gate_row, pose_row, truth_rows
-from .scan import MessageBatch, Scan, first_seen, report_problems, summary_message_counts
+from .scan import MessageBatch, Scan, first_seen, memory_errors_named, report_problems, summary_message_counts
 from .schemas import BOUNDS_METADATA, ROLE_TYPES, canonical_type
 from .types import DEFAULT_TOPICS, ChannelInfo, FlightLog, LogMessage, LogTopics
 
-__all__ = ["iter_log_messages", "read_log"]
+__all__ = ["MAX_GATE_ID", "iter_log_messages", "read_log"]
+
+#: gate ids are whole numbers 0..MAX_GATE_ID; a message with another is skipped and counted
+#: (the replay keeps a column per distinct gate id, so that also bounds the gates of a log)
+MAX_GATE_ID = 999
 
 _NS = 1_000_000_000
 _ROW_OF = {"pose": pose_row, "command": command_row, "gate": gate_row}
 # roles whose messages may share a time (several gates at once); the others strictly increase
 _SAME_TIME_ROLES = ("gate", "truth")
 _MALFORMED = (ValueError, KeyError, TypeError, AttributeError, OverflowError)
+_QUATERNION = {"pose": slice(3, 7), "gate": slice(4, 8), "truth": slice(4, 8)}  # the (x, y, z, w) of a row
+
+
+def _unusable(role: str, rows: np.ndarray) -> dict[int, str]:
+    """Why rows (n, W) of ``role`` cannot be used, by row index: non-finite values (a gate's
+    bounds may be NaN: unknown), a quaternion that is no rotation, a gate id that is not one."""
+    finite = np.isfinite(rows[:, :8] if role == "gate" else rows).all(axis=1)
+    why = dict.fromkeys(np.flatnonzero(~finite).tolist(), "non-finite values")
+    rotation = usable_quaternions(rows[:, _QUATERNION[role]]) if role in _QUATERNION else finite
+    for i in np.flatnonzero(finite & ~rotation).tolist():
+        why[i] = "zero-length quaternion (no rotation)"
+    if role in ("gate", "truth"):
+        ids = rows[:, 0]
+        whole = (ids >= 0) & (ids <= MAX_GATE_ID) & (ids == np.floor(ids))
+        for i in np.flatnonzero(finite & rotation & ~whole).tolist():
+            why[i] = f"gate id {ids[i]:g} is not a whole number in 0..{MAX_GATE_ID}"
+    return why
 
 
 _json_scan = json.JSONDecoder().scan_once  # what json.loads runs, minus its wrapping
@@ -77,6 +99,8 @@ class _Decoders:
         """Decode one message; raise ValueError if it cannot be."""
         try:
             return self.decoder(channel_id)(data)
+        except MemoryError:
+            raise
         except Exception as exc:  # noqa: BLE001 - a broken payload, whatever the decoder says
             raise ValueError(f"cannot decode: {exc!r}") from exc
 
@@ -283,6 +307,7 @@ class _LogReader:
         self.role_of = {topic: role for role, topic in self.roles.items()}
         self.skipped: dict[str, int] = {}
         self.reasons: dict[str, str] = {}  # topic -> why its first message was skipped
+        self.first_skipped: dict[str, tuple[int, int]] = {}  # topic -> (index on the topic, log time)
         self.per_topic: dict[str, _Topic] = {}  # in the order topics are first seen
         self.schema_of: dict[str, str] = {}  # role -> canonical type
         self.command_info: ChannelInfo | None = None
@@ -294,18 +319,19 @@ class _LogReader:
         self.generation = self.scan.generation
 
     def read(self) -> FlightLog:
-        for batch in self.scan.batches():
-            if self.scan.generation != self.generation:
-                self.routes.clear()
-                self.checked.clear()
-                self.cdr_ok.clear()
-                self.generation = self.scan.generation
-            if type(batch) is MessageBatch:
-                if self._read_columns(batch):
-                    continue
-                batch = batch.tuples()
-            self._read_messages(batch)
-        return self._flight_log()
+        with memory_errors_named(self.scan):
+            for batch in self.scan.batches():
+                if self.scan.generation != self.generation:
+                    self.routes.clear()
+                    self.checked.clear()
+                    self.cdr_ok.clear()
+                    self.generation = self.scan.generation
+                if type(batch) is MessageBatch:
+                    if self._read_columns(batch):
+                        continue
+                    batch = batch.tuples()
+                self._read_messages(batch)
+            return self._flight_log()
 
     # -- per channel
     def _route(self, channel_id: int) -> _Route:
@@ -361,24 +387,29 @@ class _LogReader:
         return known
 
     # -- per message (the reference)
-    def _skip(self, topic: str, why: str) -> None:
+    def _skip(self, topic: str, why: str, index: int, time_ns: int) -> None:
         self.skipped[topic] = self.skipped.get(topic, 0) + 1
-        self.reasons.setdefault(topic, why)
+        if topic not in self.reasons:
+            self.reasons[topic] = why
+            self.first_skipped[topic] = (index, time_ns)
 
     @staticmethod
     def _take(route: _Route, data: bytes) -> tuple:
         """(rows, frame, None) of one message, or (None, None, why it is skipped)."""
         try:
             payload = route.decode(data)
+        except MemoryError:
+            raise
         except Exception as exc:  # noqa: BLE001 - a broken payload, whatever the decoder says
             return None, None, f"malformed message (cannot decode: {exc!r})"
         if route.role == "truth":  # several rows per message
             try:
                 new = truth_rows(route.kind, payload)
+                why = _unusable("truth", np.asarray(new, dtype=float).reshape(-1, 8))
             except _MALFORMED as exc:
                 return None, None, f"malformed message ({exc})"
-            if not np.all(np.isfinite(np.asarray(new, dtype=float))):
-                return None, None, "non-finite values"
+            if why:
+                return None, None, why[min(why)]
             return new, None, None
         try:
             row, frame = _ROW_OF[route.role](route.kind, payload)
@@ -388,6 +419,10 @@ class _LogReader:
             return None, None, f"malformed message ({exc})"
         if not finite:
             return None, None, "non-finite values"
+        if route.role != "command":
+            why = _unusable(route.role, np.asarray([row], dtype=float))
+            if why:
+                return None, None, why[0]
         return [row], frame, None
 
     def _read_messages(self, batch: list[tuple]) -> None:
@@ -406,7 +441,7 @@ class _LogReader:
             acc.last_time = log_time
             new, frame, why = self._take(route, data)
             if why is not None:
-                self._skip(acc.topic, why)
+                self._skip(acc.topic, why, acc.count - 1, log_time)
                 continue
             if frame is not None:
                 acc.frames.add(frame)
@@ -456,11 +491,12 @@ class _LogReader:
         acc.last_time = int(times[-1])
         starts, ends = batch.start[sel], batch.end[sel]
         data = batch.data
+        base = acc.count - len(sel)  # the index of message sel[0] on its topic
         if role == "truth":  # several rows per message: one by one
-            for t, a, b in zip(times.tolist(), starts.tolist(), ends.tolist()):
+            for k, (t, a, b) in enumerate(zip(times.tolist(), starts.tolist(), ends.tolist())):
                 new, _, why = self._take(route, data[a:b])
                 if why is not None:
-                    self._skip(acc.topic, why)
+                    self._skip(acc.topic, why, base + k, t)
                 else:
                     acc.rows.extend(new)
                     acc.times.extend([t] * len(new))
@@ -484,12 +520,12 @@ class _LogReader:
                 keep[i] = True
                 if frame is not None:
                     frame_of[i] = frame
-        fin = np.isfinite(rows[:, :8] if role == "gate" else rows).all(axis=1)
-        for i in np.flatnonzero(ok & ~fin).tolist():
-            why_of[i] = "non-finite values"
+        checked = np.flatnonzero(ok)  # (the others were checked by _take)
+        for i, why in _unusable(role, rows[checked]).items():
+            why_of[int(checked[i])] = why
         if why_of:
             for i in sorted(why_of):
-                self._skip(acc.topic, why_of[i])
+                self._skip(acc.topic, why_of[i], base + i, int(times[i]))
             keep[list(why_of)] = False
         if frames is not None:
             names, code = frames
@@ -550,7 +586,9 @@ class _LogReader:
                 raise LogError(f"topic {roles[role]} mixes frames {sorted(frames[role])}", path)
 
         problems = [
-            f"skipped {n} messages on {topic}: {self.reasons[topic]}" for topic, n in sorted(self.skipped.items())
+            f"skipped {n} messages on {topic}: {self.reasons[topic]} (the first: message {self.first_skipped[topic][0]}"
+            f" at {_fmt_ns(self.first_skipped[topic][1])})"
+            for topic, n in sorted(self.skipped.items())
         ]
         problems += self.scan.warnings()
         if self.strict and problems:

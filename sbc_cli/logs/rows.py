@@ -77,7 +77,7 @@ def gate_row(schema: str, p) -> tuple[tuple, str]:
         tb = bounds["translation_m"]
         if len(tb) != 3:
             raise ValueError("error_bounds.translation_m must have 3 numbers")
-        gate_id = int(p["gate_id"])
+        gate_id = float(p["gate_id"])  # not truncated: the reader refuses ids that are not whole
         pose = (*_xyz(p["pose"]["position"]), *_xyzw(p["pose"]["orientation"]))
         return (gate_id, *pose, *map(_f, tb), _f(bounds["yaw_deg"])), frame
     named = gate_frame(p.header.frame_id)
@@ -90,7 +90,9 @@ def gate_row(schema: str, p) -> tuple[tuple, str]:
 def truth_rows(schema: str, p) -> list[tuple]:
     """The rows of a ``sbc.GateTruth`` (one per gate) or of a ``PoseStamped`` (one)."""
     if schema == "sbc.GateTruth":
-        return [(int(g["gate_id"]), *_xyz(g["pose"]["position"]), *_xyzw(g["pose"]["orientation"])) for g in p["gates"]]
+        return [
+            (float(g["gate_id"]), *_xyz(g["pose"]["position"]), *_xyzw(g["pose"]["orientation"])) for g in p["gates"]
+        ]
     named = gate_frame(p.header.frame_id)
     if named is None or named[0] != "world":
         raise ValueError(f"frame_id {p.header.frame_id!r} is not 'world/gate_<id>'")

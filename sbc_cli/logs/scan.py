@@ -7,11 +7,18 @@ The public scan API is :class:`Scan`::
     for batch in scan.batches():    # a MessageBatch (arrays) or a list of message tuples
         ...                         # scan.channels / scan.schemas: defined so far
 
-Every chunk's declared decompressed size is checked *before* anything is decompressed, and
-decompression is bounded by it, so a crafted file cannot make the reader allocate more
-than :data:`MAX_CHUNK_BYTES`. A damaged chunk is skipped; damaged framing or a truncated
-file ends the scan. Either way the reason is kept (:meth:`Scan.warnings`) rather than
-raised, so callers keep whatever was readable.
+Every size a file declares is checked *before* it is allocated: a chunk's decompressed size
+(:data:`MAX_CHUNK_BYTES`, and decompression is bounded by it), the records in a chunk
+(:data:`MAX_CHUNK_RECORDS`, counted before their arrays exist) and the length of every record
+that is read (:data:`MAX_RECORD_BYTES`); records the readers do not need (attachments, indexes,
+unknown opcodes) are skipped by seeking, whatever their size. Breaking a limit is a
+:class:`LogError`. A damaged chunk is skipped; damaged framing or a truncated file ends the
+scan. Either way the reason is kept (:meth:`Scan.warnings`) rather than raised, so callers keep
+whatever was readable. Messages logged after the int64 nanoseconds end (``log_time >= 2**63``,
+the year 2262) are skipped and counted.
+
+Only errors of the file's content (:data:`CONTENT_ERRORS`) are called damage: an exception of
+sbc's own code, or a MemoryError, is never reported as a damaged file.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ import struct
 import warnings
 import zlib
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -30,9 +38,12 @@ from ..errors import LogError
 from .types import ChannelInfo, LogWarning
 
 __all__ = [
+    "CONTENT_ERRORS",
     "MAX_CHUNK_BYTES",
     "MAX_CHUNK_RATIO",
+    "MAX_CHUNK_RECORDS",
     "MAX_RATIO_FLOOR_BYTES",
+    "MAX_RECORD_BYTES",
     "ChunkDamaged",
     "MessageBatch",
     "RawChunk",
@@ -40,6 +51,7 @@ __all__ = [
     "chunk_records",
     "first_seen",
     "inflate",
+    "memory_errors_named",
     "report_problems",
     "summary_message_counts",
 ]
@@ -51,11 +63,19 @@ MAX_CHUNK_BYTES = 1 << 30
 # below MAX_RATIO_FLOOR_BYTES the ratio is not checked, since tiny chunks can compress oddly.
 MAX_CHUNK_RATIO = 1000
 MAX_RATIO_FLOOR_BYTES = 1 << 20
+# ... nor hold more records than this: their arrays take about 120 bytes a record, a record can
+# be 9 bytes, and a 1 MiB chunk of the smallest messages (31 bytes) holds 33,825
+MAX_CHUNK_RECORDS = 1 << 22
+# A record that is read (a chunk, a message outside chunks, a schema, channel, metadata or
+# header record) may not be longer than this; the rest are skipped by seeking, at any size.
+MAX_RECORD_BYTES = MAX_CHUNK_BYTES + (1 << 20)
 
 # MCAP framing (also what mcap_writer writes)
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE = 0x01, 0x02, 0x03, 0x04, 0x05
-OP_CHUNK, OP_MESSAGE_INDEX, OP_METADATA, OP_DATA_END = 0x06, 0x07, 0x0C, 0x0F
+OP_CHUNK, OP_MESSAGE_INDEX, OP_ATTACHMENT, OP_METADATA, OP_DATA_END = 0x06, 0x07, 0x09, 0x0C, 0x0F
+# the records a scan reads; the others are skipped by seeking
+_READ_OPCODES = frozenset((OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_METADATA, OP_DATA_END))
 RECORD_HEAD = struct.Struct("<BQ")
 MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log, publish
@@ -69,21 +89,82 @@ class ChunkDamaged(Exception):
     """A chunk cannot be decompressed or parsed; the records after it may still be."""
 
 
-def _bounded_read(read, budget: int, partial: bool = False) -> bytes:
-    # read() in pieces: asking for the whole budget at once would allocate it up front
-    parts, total = [], 0
-    while total < budget:
-        try:
-            piece = read(min(1 << 20, budget - total))
-        except Exception:
-            if partial:  # a cut-off stream: keep what came out before the cut
-                break
-            raise
-        if not piece:
-            break
-        parts.append(piece)
-        total += len(piece)
-    return b"".join(parts)
+def _content_errors() -> tuple[type[BaseException], ...]:
+    from mcap.exceptions import McapError
+
+    return (McapError, struct.error, UnicodeDecodeError, ChunkDamaged)
+
+
+#: What mcap's record parsers raise on bytes that are not a valid record (a short body, a
+#: string that is not UTF-8, ...), and ChunkDamaged: the only exceptions called file damage.
+CONTENT_ERRORS = _content_errors()
+
+
+def _too_many_records(n: int, offset: int, path: Path) -> LogError:
+    return LogError(
+        f"chunk at byte offset {offset} holds more than {MAX_CHUNK_RECORDS} records ({n} counted); "
+        "refusing to read it (a decompression bomb, or not a flight log)",
+        path,
+    )
+
+
+class _TooManyRecords(Exception):
+    """A chunk holds more than MAX_CHUNK_RECORDS records (the scan words the error)."""
+
+
+_PIECE_BYTES = 1 << 20  # decompressed per call: asking for the whole chunk at once allocates it up front
+# chunks declared larger than this are walked record by record while they decompress, so that a
+# chunk of millions of tiny records is refused after MAX_CHUNK_RECORDS of them (38 MiB), not 1 GiB
+_WALK_ABOVE_BYTES = 64 << 20
+
+
+def _zstd_pieces(packed: bytes, budget: int) -> Iterator[bytes]:
+    import zstandard
+
+    # stream_reader, not decompress(): decompress() allocates whatever content size
+    # the zstd frame header claims, which a crafted file can set to anything
+    with zstandard.ZstdDecompressor().stream_reader(io.BytesIO(packed), read_across_frames=True) as reader:
+        while budget > 0:
+            piece = reader.read(min(_PIECE_BYTES, budget))
+            if not piece:
+                return
+            budget -= len(piece)
+            yield piece
+
+
+def _lz4_pieces(packed: bytes, budget: int) -> Iterator[bytes]:
+    import lz4.frame
+
+    d = lz4.frame.LZ4FrameDecompressor()
+    piece = d.decompress(packed, max_length=min(_PIECE_BYTES, budget))
+    while True:
+        budget -= len(piece)
+        if piece:
+            yield piece
+        if d.eof or d.needs_input or budget <= 0:  # the frame's end, the input's end (cut off), enough
+            return
+        piece = d.decompress(b"", max_length=min(_PIECE_BYTES, budget))
+
+
+def _collect(pieces: Iterator[bytes], walk: bool) -> bytes:
+    """The pieces joined; with ``walk``, their records counted as they come (_TooManyRecords
+    past MAX_CHUNK_RECORDS, ChunkDamaged at a message record shorter than its fields)."""
+    if not walk:
+        return b"".join(pieces)
+    from ._record_kernels import SCAN_SHORT_MESSAGE, count_records
+
+    buf, pos, count = bytearray(), 0, 0
+    for piece in pieces:
+        buf += piece
+        view = np.frombuffer(buf, np.uint8)[pos:]
+        n, code, stop = count_records(view)
+        del view  # buf cannot grow while a view of it exists
+        count, pos = count + int(n), pos + int(stop)
+        if count > MAX_CHUNK_RECORDS:
+            raise _TooManyRecords(count)
+        if code == SCAN_SHORT_MESSAGE:
+            raise ChunkDamaged(f"message record at byte {pos} of the chunk is shorter than its fields")
+    return bytes(buf)
 
 
 def inflate(chunk, offset: int, path: Path, partial_of: int | None = None) -> bytes:
@@ -102,27 +183,13 @@ def inflate(chunk, offset: int, path: Path, partial_of: int | None = None) -> by
             "decompress (corrupted file or decompression bomb)",
             path,
         )
-    if chunk.compression == "":
-        data = chunk.data
-    elif chunk.compression == "zstd":
-        import zstandard
-
-        # stream_reader, not decompress(): decompress() allocates whatever content size
-        # the zstd frame header claims, which a crafted file can set to anything
-        try:
-            with zstandard.ZstdDecompressor().stream_reader(io.BytesIO(chunk.data), read_across_frames=True) as reader:
-                data = _bounded_read(reader.read, declared + 1, partial)
-        except zstandard.ZstdError as exc:
-            raise ChunkDamaged(f"zstd: {exc}") from exc
-    elif chunk.compression == "lz4":
-        import lz4.frame
-
-        try:
-            data = lz4.frame.LZ4FrameDecompressor().decompress(chunk.data, max_length=declared + 1)
-        except RuntimeError as exc:
-            raise ChunkDamaged(f"lz4: {exc}") from exc
-    else:
-        raise ChunkDamaged(f"unsupported compression {chunk.compression!r}")
+    try:
+        data = _decompress(chunk, declared, partial)
+    except MemoryError:
+        raise LogError(
+            f"chunk at byte offset {offset} declares {declared} bytes decompressed; not enough memory to decompress it",
+            path,
+        ) from None
     if partial:
         return data[:declared]
     if len(data) != declared:
@@ -132,6 +199,35 @@ def inflate(chunk, offset: int, path: Path, partial_of: int | None = None) -> by
     if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
         raise ChunkDamaged("CRC mismatch")
     return data
+
+
+def _decompress(chunk, declared: int, partial: bool) -> bytes:
+    """The chunk's records, at most ``declared + 1`` bytes of them (ChunkDamaged: not
+    decompressible; with ``partial``, what came out before the damage)."""
+    if chunk.compression == "":
+        return chunk.data
+    if chunk.compression == "zstd":
+        import zstandard
+
+        pieces, damage = _zstd_pieces(chunk.data, declared + 1), zstandard.ZstdError
+    elif chunk.compression == "lz4":
+        pieces, damage = _lz4_pieces(chunk.data, declared + 1), RuntimeError  # what lz4.frame raises
+    else:
+        raise ChunkDamaged(f"unsupported compression {chunk.compression!r}")
+    got: list[bytes] = []
+
+    def keep() -> Iterator[bytes]:  # the pieces, and what came before damage
+        for piece in pieces:
+            got.append(piece)
+            yield piece
+
+    walk = declared > _WALK_ABOVE_BYTES
+    try:
+        return _collect(keep() if partial else pieces, walk)
+    except damage as exc:
+        if partial:  # a cut-off stream: keep what came out before the cut
+            return b"".join(got)
+        raise ChunkDamaged(f"{chunk.compression}: {exc}") from exc
 
 
 def _message_tuple(body, length: int) -> tuple:
@@ -153,6 +249,7 @@ def chunk_records(data: bytes, partial: bool = False) -> list:
     Messages are tuples ``(channel_id, log_time, data, publish_time, sequence)``; schemas
     and channels are ``mcap.records`` objects. A record that does not fit is damage,
     except with ``partial`` (a cut-off chunk), where the records before it are returned.
+    More than :data:`MAX_CHUNK_RECORDS` records raise ``_TooManyRecords``.
     """
     from mcap.data_stream import ReadDataStream
     from mcap.records import Channel, Message, Schema
@@ -161,6 +258,10 @@ def chunk_records(data: bytes, partial: bool = False) -> list:
     append = records.append
     unpack_head = RECORD_HEAD.unpack_from
     unpack_message = MESSAGE_RECORD.unpack_from
+    if end > 9 * MAX_CHUNK_RECORDS:  # then count first: the loop below is Python
+        n = _count_records(data)
+        if n > MAX_CHUNK_RECORDS:
+            raise _TooManyRecords(n)
     while pos < end:
         if end - pos >= 31:  # the hot path: a whole message record, parsed in place
             opcode, length, channel_id, sequence, log_time, publish_time = unpack_message(data, pos)
@@ -192,9 +293,16 @@ def chunk_records(data: bytes, partial: bool = False) -> list:
                 append(Schema.read(stream))
             else:
                 append(Channel.read(stream))
-        except Exception as exc:  # struct.error, EndOfFile, UnicodeDecodeError
+        except CONTENT_ERRORS as exc:  # struct.error, EndOfFile, UnicodeDecodeError
             raise ChunkDamaged(f"bad inner record (opcode 0x{opcode:02x}): {exc!r}") from exc
     return records
+
+
+def _count_records(data: bytes) -> int:
+    """The records of chunk ``data`` up to where its framing stops (no array allocated)."""
+    from ._record_kernels import count_records
+
+    return int(count_records(np.frombuffer(data, dtype=np.uint8))[0])
 
 
 class RawChunk(NamedTuple):
@@ -296,13 +404,15 @@ def _chunk_columns(data: bytes) -> list:
     """:func:`chunk_records` with the runs of messages as :class:`MessageBatch`.
 
     Falls back to :func:`chunk_records` (which words the damage) unless the records tile
-    the chunk exactly and every log time fits in int64.
+    the chunk exactly. Log times past int64 are negative in the batches (the scan skips them).
     """
-    from ._record_kernels import SCAN_OK, scan_records
+    from ._record_kernels import SCAN_OK, SCAN_TOO_MANY, scan_records
 
     buf = np.frombuffer(data, dtype=np.uint8)
-    n, opcode, start, length, channel, sequence, log_time, publish_time, code, _ = scan_records(buf)
-    if code != SCAN_OK or (n and int(log_time[:n].max()) >= 1 << 63):
+    n, opcode, start, length, channel, sequence, log_time, publish_time, code, _ = scan_records(buf, MAX_CHUNK_RECORDS)
+    if code == SCAN_TOO_MANY:
+        raise _TooManyRecords(n)
+    if code != SCAN_OK:
         return chunk_records(data)
     fields = (start, length, channel, sequence, log_time, publish_time)
     opcode = opcode[:n]
@@ -391,6 +501,10 @@ class Scan:
         Messages yielded so far.
     complete : bool
         The data section ended properly (a data-end record).
+    attachments, attachment_bytes : int
+        Attachment records passed so far (skipped, never read), and their length in bytes.
+    late : int
+        Messages skipped for a log time past int64 nanoseconds (``>= 2**63``).
     """
 
     def __init__(self, path: Path, *, fast: bool = True):
@@ -403,6 +517,8 @@ class Scan:
         self.metadata: dict[str, dict[str, str]] = {}
         self.messages = 0
         self.complete = False
+        self.attachments = self.attachment_bytes = 0
+        self.late = 0
         self.generation = 0
         self._stopped: str | None = None
         self._problems: list[str] = []
@@ -416,6 +532,11 @@ class Scan:
         out = list(self._problems)
         if self._unknown_channel:
             out.append(f"skipped {self._unknown_channel} messages on channels never defined")
+        if self.late:
+            out.append(
+                f"skipped {self.late} messages with log times past the int64 nanoseconds range "
+                "(2**63 ns, the year 2262)"
+            )
         if self._stopped:
             out.append(self._stopped)
         return out
@@ -469,9 +590,6 @@ class Scan:
         """Yield the records of the data section in file order, a list per chunk or record:
         messages as MessageBatch runs or tuples, schemas and channels as ``mcap.records``
         objects, for :meth:`_file`. Metadata and the header are kept here."""
-        from mcap.data_stream import ReadDataStream
-        from mcap.records import Channel, Chunk, Header, Metadata, Schema
-
         path = self.path
         try:
             f = open(path, "rb")
@@ -494,71 +612,102 @@ class Scan:
                 opcode, length = RECORD_HEAD.unpack(head)
                 remaining = self.size - offset - 9
                 if length > remaining:
-                    why = (
-                        f"record (opcode 0x{opcode:02x}) claims {length} bytes but only "
-                        f"{remaining} remain (truncated or corrupted)"
-                    )
-                    if opcode == OP_CHUNK:
-                        # the usual truncation: recover the messages of the cut-off last chunk
-                        recovered = 0
-                        try:
-                            chunk = Chunk.read(ReadDataStream(io.BytesIO(f.read(remaining))))
-                            records = chunk_records(inflate(chunk, offset, path, partial_of=length), partial=True)
-                            recovered = sum(type(r) is tuple for r in records)
-                            yield records
-                        except LogError:
-                            raise
-                        except Exception:  # noqa: BLE001 - nothing more is readable
-                            pass
-                        why += f"; recovered {recovered} messages from the cut-off chunk"
-                    self._stop(offset, why)
+                    yield from self._cut_off(f, offset, opcode, length, remaining)
                     return
-                body = f.read(length)
-                stream = ReadDataStream(io.BytesIO(body))
+                if opcode not in _READ_OPCODES:  # attachments, indexes, unknown: not needed
+                    if opcode == OP_ATTACHMENT:
+                        self.attachments += 1
+                        self.attachment_bytes += length
+                    f.seek(length, io.SEEK_CUR)
+                    offset += 9 + length
+                    continue
+                if opcode in (OP_DATA_END, OP_FOOTER):
+                    # the data section is over; the summary repeats what we have already
+                    self.complete = True
+                    return
+                if length > MAX_RECORD_BYTES:
+                    raise LogError(
+                        f"record (opcode 0x{opcode:02x}) at byte offset {offset} is {length} bytes long "
+                        f"(limit {MAX_RECORD_BYTES}); refusing to read it (corrupted file, or not a flight log)",
+                        path,
+                    )
                 try:
-                    if opcode == OP_MESSAGE:
-                        records = [_message_tuple(body, length)]
-                    elif opcode == OP_CHUNK:
-                        chunk = Chunk.read(stream)
-                        (declared_data,) = struct.unpack_from("<Q", body, 32 + len(chunk.compression.encode()))
-                        if declared_data != len(chunk.data):
-                            raise ChunkDamaged(f"chunk data length {declared_data} exceeds the record")
-                        inflated = inflate(chunk, offset, path)
-                        records = _chunk_columns(inflated) if self.fast else chunk_records(inflated)
-                        only = records[0] if len(records) == 1 and type(records[0]) is MessageBatch else None
-                        if only is not None and only.covers(len(inflated)):  # messages only
-                            only.chunks = [
-                                RawChunk(chunk.data, chunk.compression, chunk.uncompressed_crc, 0, len(inflated))
-                            ]
-                    elif opcode == OP_SCHEMA:
-                        records = [Schema.read(stream)]
-                    elif opcode == OP_CHANNEL:
-                        records = [Channel.read(stream)]
-                    elif opcode == OP_METADATA:
-                        meta = Metadata.read(stream)
-                        self.metadata[meta.name] = dict(meta.metadata)
-                        records = []
-                    elif opcode == OP_HEADER:
-                        header = Header.read(stream)
-                        self.profile, self.library = header.profile, header.library
-                        records = []
-                    elif opcode in (OP_DATA_END, OP_FOOTER):
-                        # the data section is over; the summary repeats what we have already
-                        self.complete = True
-                        return
-                    else:
-                        records = []  # indexes, attachments, unknown: not needed
+                    body = f.read(length)
+                except MemoryError:
+                    raise LogError(
+                        f"record (opcode 0x{opcode:02x}) at byte offset {offset} is {length} bytes long; "
+                        "not enough memory to read it",
+                        path,
+                    ) from None
+                try:
+                    records = self._parse(opcode, body, length, offset)
                 except ChunkDamaged as exc:
                     self._problems.append(f"skipped the chunk at byte offset {offset}: {exc}")
                     records = []
-                except LogError:
-                    raise
-                except Exception as exc:  # corrupt record body (struct.error, EndOfFile, UnicodeError)
+                except _TooManyRecords as exc:
+                    raise _too_many_records(exc.args[0], offset, path) from None
+                except CONTENT_ERRORS as exc:  # a corrupt record body (struct.error, EndOfFile, UnicodeError)
                     self._stop(offset, f"corrupted record (opcode 0x{opcode:02x}): {exc!r}")
                     return
                 if records:
                     yield records
                 offset += 9 + length
+
+    def _parse(self, opcode: int, body: bytes, length: int, offset: int) -> list:
+        """The records of one record of the data section (see :meth:`_records`); metadata and
+        the header are kept. Raises CONTENT_ERRORS for bytes that are not a valid record."""
+        from mcap.data_stream import ReadDataStream
+        from mcap.records import Channel, Chunk, Header, Metadata, Schema
+
+        stream = ReadDataStream(io.BytesIO(body))
+        if opcode == OP_MESSAGE:
+            return [_message_tuple(body, length)]
+        if opcode == OP_CHUNK:
+            chunk = Chunk.read(stream)
+            (declared_data,) = struct.unpack_from("<Q", body, 32 + len(chunk.compression.encode()))
+            if declared_data != len(chunk.data):
+                raise ChunkDamaged(f"chunk data length {declared_data} exceeds the record")
+            inflated = inflate(chunk, offset, self.path)
+            records = _chunk_columns(inflated) if self.fast else chunk_records(inflated)
+            only = records[0] if len(records) == 1 and type(records[0]) is MessageBatch else None
+            if only is not None and only.covers(len(inflated)):  # messages only
+                only.chunks = [RawChunk(chunk.data, chunk.compression, chunk.uncompressed_crc, 0, len(inflated))]
+            return records
+        if opcode == OP_SCHEMA:
+            return [Schema.read(stream)]
+        if opcode == OP_CHANNEL:
+            return [Channel.read(stream)]
+        if opcode == OP_METADATA:
+            meta = Metadata.read(stream)
+            self.metadata[meta.name] = dict(meta.metadata)
+        elif opcode == OP_HEADER:
+            header = Header.read(stream)
+            self.profile, self.library = header.profile, header.library
+        return []
+
+    def _cut_off(self, f, offset: int, opcode: int, length: int, remaining: int) -> Iterator[list]:
+        """The end of a file cut inside a record: the messages of a cut-off last chunk, and why the scan stops."""
+        from mcap.data_stream import ReadDataStream
+        from mcap.records import Chunk
+
+        why = (
+            f"record (opcode 0x{opcode:02x}) claims {length} bytes but only {remaining} remain (truncated or corrupted)"
+        )
+        if opcode == OP_CHUNK and remaining <= MAX_RECORD_BYTES:
+            # the usual truncation: recover the messages of the cut-off last chunk
+            recovered = 0
+            try:
+                chunk = Chunk.read(ReadDataStream(io.BytesIO(f.read(remaining))))
+                records = chunk_records(inflate(chunk, offset, self.path, partial_of=length), partial=True)
+            except _TooManyRecords as exc:
+                raise _too_many_records(exc.args[0], offset, self.path) from None
+            except CONTENT_ERRORS:  # nothing more is readable
+                records = []
+            recovered = sum(type(r) is tuple for r in records)
+            if records:
+                yield records
+            why += f"; recovered {recovered} messages from the cut-off chunk"
+        self._stop(offset, why)
 
     def _file(self, records: list) -> Iterator:
         """File Schemas and Channels; yield the messages on known channels, in batches."""
@@ -579,16 +728,23 @@ class Scan:
                 known = self._known[record.channel]
                 if not known.all():
                     self._unknown_channel += int(len(known) - known.sum())
+                late = record.log_time < 0  # past int64 in the file (see _chunk_columns)
+                if late.any():
+                    self.late += int((late & known).sum())
+                    known &= ~late
+                if not known.all():
                     record = record.take(known)
                 if len(record):
                     self.messages += len(record)
                     yield record
                 continue
             if type(record) is tuple:
-                if record[0] in channels:
-                    batch.append(record)
-                else:
+                if record[0] not in channels:
                     self._unknown_channel += 1
+                elif record[1] >= 1 << 63:
+                    self.late += 1
+                else:
+                    batch.append(record)
                 continue
             if batch:  # the messages before this definition are read without it
                 self.messages += len(batch)
@@ -602,6 +758,19 @@ class Scan:
         if batch:
             self.messages += len(batch)
             yield batch
+
+
+@contextmanager
+def memory_errors_named(scan: Scan):
+    """Turn a MemoryError while ``scan``'s file is read into a LogError that says so (never
+    file damage; what was read so far is named)."""
+    try:
+        yield
+    except MemoryError:
+        raise LogError(
+            f"not enough memory to read it: {scan.messages} messages read, stopped in the records after them",
+            scan.path,
+        ) from None
 
 
 def report_problems(problems: list[str], strict: bool, path: Path, report: list[str] | None) -> None:

@@ -98,7 +98,7 @@ BOUNDS_METADATA = "sbc.gate_error_bounds"
 # ROS 2 frame names accepted for the command frame
 _WORLD_FRAMES = {"world", "map", "odom"}
 _BODY_FRAMES = {"body", "base_link", "drone"}
-_GATE_FRAME_RE = re.compile(r"^(world|drone)/gate_(\d+)$")
+_GATE_FRAME_RE = re.compile(r"^(world|drone)/gate_(\d{1,18})$")  # an id that fits int64 (the reader bounds it)
 
 
 def canonical_type(name: str) -> str:
