@@ -68,3 +68,53 @@ def test_replay_many_on_dask_equals_local(tmp_path):
         ra = json.loads((tmp_path / "a" / f"{log.stem}-report.json").read_text())
         rb = json.loads((tmp_path / "b" / f"{log.stem}-report.json").read_text())
         assert ra["per_gate"] == rb["per_gate"]
+
+
+def _slow_unless_first(item, context):
+    import time
+
+    if item == 0:
+        raise ValueError("task 0 fails")
+    time.sleep(60)
+    return item
+
+
+def _sigint_self(item, context):
+    import os
+    import signal
+
+    os.kill(os.getpid(), signal.SIGINT)  # what Ctrl-C on a terminal sends each process of the group
+    return item
+
+
+def test_on_result_is_called_in_the_parent_and_its_value_kept():
+    import os
+
+    seen = []
+
+    def on_result(i, result):
+        seen.append((i, os.getpid()))
+        return ("kept", result[1])
+
+    for jobs in (1, 2):
+        seen.clear()
+        out = run_tasks(_work, [5, 6, 7], {"scale": 1.0}, jobs=jobs, on_result=on_result)
+        assert out == [("kept", 5), ("kept", 6), ("kept", 7)]
+        assert sorted(i for i, _ in seen) == [0, 1, 2] and {pid for _, pid in seen} == {os.getpid()}
+
+
+def test_a_failing_task_stops_the_workers_at_once():
+    """Three tasks of a minute and one that fails: the error comes in seconds, no worker is left."""
+    import multiprocessing
+    import time
+
+    t0 = time.monotonic()
+    with pytest.raises(ValueError, match="task 0 fails"):
+        run_tasks(_slow_unless_first, [1, 0, 2, 3], None, jobs=2)
+    assert time.monotonic() - t0 < 30
+    assert not multiprocessing.active_children()
+
+
+def test_pool_workers_ignore_sigint():
+    """Ctrl-C reaches every process of the group: the workers carry on, the parent decides."""
+    assert run_tasks(_sigint_self, [1, 2, 3], None, jobs=2) == [1, 2, 3]

@@ -70,15 +70,45 @@ def test_interrupted_replay_stops_and_leaves_nothing(inputs, tmp_path, sig, code
 
 
 def test_interrupted_experiment_removes_the_folder_it_created(tmp_path):
+    """Stopped before any trial finished (the workers are still compiling): nothing is left."""
     out = tmp_path / "results"
-    # more trials than --quick, so that it is still running when the signal comes, however fast the machine
-    proc = start_sbc("experiment", "--tracks", "3", "--laps", "2", "--levels", "0,1.5", "--jobs", "1", "-o", out)
-    wait_for(lambda: (out / "maps" / "gate-inflated.h5").exists(), proc)  # the trials are running
-    rc, err, stop_s = interrupt(proc, signal.SIGINT, after_s=2.0)
+    proc = start_sbc("experiment", "--tracks", "3", "--laps", "2", "--levels", "0,1.5", "--jobs", "2", "-o", out)
+    wait_for(lambda: (out / "maps" / "gate-inflated.h5").exists(), proc, poll_s=0.01)  # the trials start
+    rc, err, stop_s = interrupt(proc, signal.SIGINT, after_s=0.2)
     assert rc == 130, (rc, err)
     assert INTERRUPTED in err, err
     assert stop_s <= STOP_WITHIN_S * time_slack(), stop_s
     assert not out.exists(), sorted(p.name for p in out.rglob("*"))
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_interrupted_experiment_with_workers_keeps_whole_trials_and_resume_finishes(tmp_path, sig, code):
+    """``--jobs 2``: the workers ignore Ctrl-C, the parent stops them within a second; the finished
+    trials are kept (whole files only, said in one warning) and ``--resume`` flies the rest."""
+    from sbc_cli.sim.experiment import ExperimentConfig, trial_specs
+    from sbc_cli.sim.resume import kept_trials
+
+    out = tmp_path / "results"
+    args = ["experiment", "--tracks", "2", "--laps", "2", "--levels", "0,1.5", "--jobs", "2", "-o", out]
+    proc = start_sbc(*args)
+    wait_for(lambda: (out / "trials").is_dir() and any((out / "trials").glob("*.json")), proc, poll_s=0.02)
+    rc, err, stop_s = interrupt(proc, sig, after_s=0.0)
+    assert rc == code, (rc, err)
+    assert INTERRUPTED in err and "Traceback" not in err, err
+    assert stop_s <= STOP_WITHIN_S * time_slack(), stop_s
+    left = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
+    assert not [f for f in left if f.endswith(".tmp")] and "results.json" not in left, left
+    specs = trial_specs(ExperimentConfig(tracks=2, laps=2, levels_m=(0.0, 1.5)))
+    kept = kept_trials(out, specs)
+    records = [f for f in left if f.startswith("trials/")]
+    assert 1 <= len(kept) == len(records) < len(specs), left  # every record left verifies
+    assert f"kept {len(kept)} finished trials" in err and "--resume" in err, err
+    if sig != signal.SIGINT:
+        return  # (the resumed run is the same whichever signal stopped the first)
+    r = run_sbc(*args, "--resume", "--json", timeout_s=300)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((out / "results.json").read_text())
+    assert len(summary["trials"]) == len(specs) and len(list((out / "logs").glob("*.mcap"))) == len(specs)
 
 
 def test_interrupted_build_map_stops_between_slabs(tmp_path):

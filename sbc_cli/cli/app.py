@@ -12,6 +12,7 @@ Ctrl-C or SIGTERM stop a command with exit code 130 or 143 (``sbc_cli.interrupts
 from __future__ import annotations
 
 import functools
+import os
 import sys
 import traceback
 import warnings
@@ -638,9 +639,18 @@ def experiment_cmd(
     radius_m: RadiusM = RADIUS_M,
     alpha_mps: AlphaMps = ALPHA_MPS,
     force: Annotated[bool, typer.Option("--force", help="Overwrite results in the folder.")] = False,
+    resume: Annotated[
+        bool,
+        typer.Option("--resume", help="Continue a stopped run in the folder: keep its finished trials, fly the rest."),
+    ] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the aggregate as JSON.")] = False,
 ):
-    """Reproduce the paper's experiments: safety and success of the policy with and without the filter."""
+    """Reproduce the paper's experiments: safety and success of the policy with and without the filter.
+
+    Each trial is written as it finishes. A run stopped by Ctrl-C, SIGTERM or an error keeps its
+    finished trials (whole files only) and says so; ``--resume`` then keeps those that verify and
+    flies the rest. A folder this run created is removed again if no trial finished.
+    """
     from ..sim.experiment import ExperimentConfig, run_experiment
 
     guards.check("--seed", seed)
@@ -669,14 +679,35 @@ def experiment_cmd(
             task = bar.add_task("trials", total=total)
             return lambda: (bar.advance(task), interrupts.check())
 
-        # a folder this run creates is removed again if it fails or is interrupted: nothing half-done is left
+        # a stopped run keeps its finished trials (whole files) for --resume; a folder this run
+        # created is removed again if none finished: nothing half-done is left
         created = guards.make_output_folder(out)
         try:
-            summary = run_experiment(cfg, out, jobs=jobs, dask_address=dask, force=force, progress_factory=factory)
+            summary = run_experiment(
+                cfg, out, jobs=jobs, dask_address=dask, force=force, progress_factory=factory, resume=resume
+            )
         except BaseException:
-            guards.remove_created_folder(created)
+            finished = _finished_trials(out)
+            if finished:
+                warnings.warn(
+                    f"{out}: kept {finished} finished trials (whole files); run the same command with --resume "
+                    "to fly the rest",
+                    stacklevel=1,
+                )
+            else:
+                guards.remove_created_folder(created)
             raise
     render.show_experiment(summary, out, console, as_json)
+
+
+def _finished_trials(out: Path) -> int:
+    """How many trial records a stopped experiment left in ``out`` (see ``sim.resume``)."""
+    from ..sim.resume import TRIALS_FOLDER
+
+    try:
+        return sum(1 for p in (out / TRIALS_FOLDER).iterdir() if p.suffix == ".json" and not p.name.startswith("."))
+    except OSError:
+        return 0
 
 
 # ----------------------------------------------------------------------------- inspect
@@ -711,7 +742,26 @@ def main():
     """Console-script entry point."""
     interrupts.install()  # SIGINT and SIGTERM raise Interrupted: outputs are cleaned up, exit 130 / 143
     sys.unraisablehook = _redeliver_dropped_interrupts
-    app(prog_name="sbc")
+    try:
+        app(prog_name="sbc")
+    except SystemExit as exc:
+        if _state["interrupted"]:
+            _leave_now(exc.code)
+        raise
+
+
+def _leave_now(code) -> None:
+    """Exit after an interrupt without the interpreter's teardown: with numba/LLVM loaded and a
+    worker pool forked it takes seconds (1.7 s of 2 s of an interrupted experiment). Every cleanup
+    of ours has run by now (``with`` / ``finally``); the atexit handlers are run here."""
+    import atexit
+
+    run_exit_handlers = getattr(atexit, "_run_exitfuncs", None)
+    if run_exit_handlers is not None:
+        run_exit_handlers()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code if isinstance(code, int) else 1)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -129,6 +129,7 @@ PARAMETER_FLAGS: dict[str, dict[str, str]] = {
         "radius_m": "--radius-m",
         "alpha_mps": "--alpha-mps",
         "force": "--force",
+        "resume": "--resume",
     },
     "inspect": {},
 }

@@ -239,6 +239,9 @@ def show_experiment(summary: dict, out: Path, console, as_json: bool) -> None:
             f"{r['modified_percent']:.1f}",
         )
     console.print(t)
+    if "resumed" in summary:
+        r = summary["resumed"]
+        console.print(f"resumed: kept {r['kept']} finished trials, flew {r['flown']}", highlight=False)
     console.print(f"wrote {out}/results.json, {', '.join(summary['figures'])} and logs/", highlight=False)
 
 

@@ -339,14 +339,19 @@ def run_experiment(
     dask_address: str | None = None,
     force: bool = False,
     progress_factory=None,
+    resume: bool = False,
 ) -> dict:
     """Run every trial, write ``results.json``, the maps, the per-trial logs and the figures into ``out_dir``.
 
     Without ``force``, an output that exists already is refused (OutputExistsError) before any work.
+    Each trial is written as it finishes (its log and ``trials/<name>.json``, see :mod:`.resume`),
+    so a stopped run leaves whole trials only; with ``resume`` those that verify are kept, the
+    others flown, and the maps reused if they load. ``results.json`` and the figures are written last.
     """
     from ..atomic import atomic_path
     from ..errors import OutputExistsError
     from .figures import figure_names, write_figures
+    from .resume import kept_trials, record_path
 
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
@@ -356,21 +361,24 @@ def run_experiment(
     specs = trial_specs(cfg)
     log_dir = out_dir / "logs"
     outputs = [out_dir / "results.json", *_map_paths(out_dir), *(log_dir / f"{s.name}.mcap" for s in specs)]
+    outputs += [record_path(out_dir, s.name) for s in specs]
     outputs += [out_dir / name for name in figure_names(cfg)]
-    if not force:
+    if not (force or resume):
         for p in outputs:
             if p.exists():
                 raise OutputExistsError(p)
+    overwrite = force or resume
     out_dir.mkdir(parents=True, exist_ok=True)
-    maps = build_maps(out_dir, force)
-    advance = progress_factory(len(specs)) if progress_factory else None
-    results = run_trials(specs, maps, jobs, dask_address, advance)
-    log_dir.mkdir(exist_ok=True)
-    for r in results:
-        with atomic_path(log_dir / r.log_name, force=force) as tmp:
-            tmp.write_bytes(r.log_bytes)
+    kept = kept_trials(out_dir, specs) if resume else {}
+    maps = _existing_maps(out_dir) if resume else None
+    if maps is None:
+        maps = build_maps(out_dir, overwrite)
+    todo = [i for i in range(len(specs)) if i not in kept]
+    advance = progress_factory(len(todo)) if progress_factory else None
+    ran = _fly_written(specs, todo, maps, jobs, dask_address, advance, out_dir, overwrite)
+    results = [kept[i] if i in kept else ran[i] for i in range(len(specs))]
     rows = aggregate(results)
-    figures = write_figures(out_dir, cfg, results, rows, force=force)
+    figures = write_figures(out_dir, cfg, results, rows, force=overwrite)
     summary = {
         "config": {**asdict(cfg), "all_methods": list(cfg.all_methods)},
         "aggregate": rows,
@@ -384,6 +392,35 @@ def run_experiment(
         ],
         "figures": [str(p.name) for p in figures],
     }
-    with atomic_path(out_dir / "results.json", force=force) as tmp:
+    with atomic_path(out_dir / "results.json", force=overwrite) as tmp:
         tmp.write_text(json.dumps(summary, indent=2, default=float))
-    return summary
+    return {**summary, "resumed": {"kept": len(kept), "flown": len(todo)}} if resume else summary
+
+
+def _fly_written(specs, todo, maps, jobs, dask_address, progress, out_dir, force) -> dict:
+    """Fly the trials ``todo`` (indexes into ``specs``), each written as it finishes: index -> result."""
+    from ..executor import run_tasks
+    from .resume import write_trial
+
+    results = run_tasks(
+        run_trial,
+        [specs[i] for i in todo],
+        maps,
+        jobs=jobs,
+        dask_address=dask_address,
+        progress=progress,
+        on_result=lambda _, r: write_trial(out_dir, r, force),
+    )
+    return dict(zip(todo, results))
+
+
+def _existing_maps(out_dir: Path) -> dict | None:
+    """The maps of an earlier run in ``out_dir``, if both load; else None (they are built again)."""
+    from ..errors import SbcError
+    from ..maps.sample import DistanceMap
+
+    raw, inflated = _map_paths(out_dir)
+    try:
+        return {"raw": DistanceMap.load(raw), "inflated": DistanceMap.load(inflated)}
+    except (SbcError, OSError):
+        return None
