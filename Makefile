@@ -18,6 +18,7 @@ install: $(BIN)/python
 STD_BOUNDS = $(shell $(BIN)/python -c 'from sbc_cli.gate import STANDARD_BOUNDS_M as b; print(",".join(map(str, b)))')
 
 demo: install
+	$(SBC) warmup
 	$(SBC) build-map samples/gate.stl --bounds-m=$(STD_BOUNDS) --force -o maps/gate.h5 --xdmf
 	$(SBC) inflate maps/gate.h5 --translation-m 0.1,0.1,0.1 --yaw-deg 10 --force \
 		-o maps/gate-inflated.h5 --mesh-out maps/gate-inflated.stl
@@ -45,6 +46,12 @@ bench: $(BIN)/python
 	$(BIN)/python benchmarks/inflate.py
 	$(BIN)/python benchmarks/filter.py
 	$(BIN)/python benchmarks/replay.py
+
+# the MCAP byte-mutation fuzzer with a longer budget than the normal suite's (random seeds)
+FUZZ_LOG_EXAMPLES ?= 5000
+fuzz-logs: $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	SBC_FUZZ_EXAMPLES=$(FUZZ_LOG_EXAMPLES) $(BIN)/python -m pytest -q tests/test_fuzz_logs.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

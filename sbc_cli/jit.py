@@ -21,7 +21,7 @@ import warnings
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["njit", "cache_dir", "on_first_compile"]
+__all__ = ["njit", "cache_dir", "compile_counter", "on_first_compile"]
 
 
 class CacheWarning(UserWarning):
@@ -121,3 +121,37 @@ def on_first_compile(callback: Callable[[], None]) -> None:
             pass
 
     event.register("numba:compile", _Once())
+
+
+class _Counter:
+    """Kernels compiled (not loaded from the cache) since it was made: ``count``."""
+
+    def __init__(self):
+        from numba.core import event
+
+        self.count = 0
+        counter = self
+
+        class _Count(event.Listener):
+            def on_start(self, ev):
+                counter.count += 1
+
+            def on_end(self, ev):
+                pass
+
+        self._listener = _Count()
+        event.register("numba:compile", self._listener)
+
+    def close(self) -> None:
+        from numba.core import event
+
+        event.unregister("numba:compile", self._listener)
+
+
+def compile_counter() -> _Counter:
+    """A counter of the kernel compilations from now on (``.count``; ``.close()`` to stop counting).
+
+    Each compiled specialisation counts once (loaded from the cache: not at all), with the
+    numba-internal functions it compiles on the way.
+    """
+    return _Counter()

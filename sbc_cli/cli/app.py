@@ -713,6 +713,19 @@ def _finished_trials(out: Path) -> int:
 # ----------------------------------------------------------------------------- inspect
 
 
+@command("warmup")
+def warmup_cmd(
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
+):
+    """Compile every kernel into the cache once (after an install, in a Docker build step), so that
+    no later run waits for a first compile. Prints each step, its time and the cache folder."""
+    from .. import jit
+    from ..warmup import warm_up
+
+    steps = warm_up(progress=None if as_json else lambda step: render.show_warmup_step(step, err_console))
+    render.show_warmup(steps, jit.cache_dir(), console, as_json)
+
+
 @command("inspect")
 def inspect_cmd(
     path: Annotated[Path, typer.Argument(help="A map (.h5) or a flight log (.mcap).")],

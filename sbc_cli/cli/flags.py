@@ -132,6 +132,7 @@ PARAMETER_FLAGS: dict[str, dict[str, str]] = {
         "resume": "--resume",
     },
     "inspect": {},
+    "warmup": {},
 }
 
 # snake_case parameters a command's messages also list as values the user types

@@ -21,6 +21,8 @@ __all__ = [
     "show_simulation",
     "show_experiment",
     "show_inspection",
+    "show_warmup_step",
+    "show_warmup",
     "render_query",
     "render_inspection",
 ]
@@ -294,3 +296,27 @@ def _fmt(value) -> str:
     if isinstance(value, dict):
         return ", ".join(f"{k}={_fmt(v)}" for k, v in value.items()) or "{}"
     return str(value)
+
+
+def show_warmup_step(step, console) -> None:
+    """One line per step of ``sbc warmup`` as it ends: its name, time and kernels compiled."""
+    what = f"{step.compiled} kernels compiled" if step.compiled else "cached already"
+    console.print(f"  {step.name:<24} {step.seconds:6.1f} s  {what}", highlight=False)
+
+
+def show_warmup(steps, cache_dir, console, as_json: bool) -> None:
+    """``sbc warmup``'s summary: total time and kernels compiled, and the cache folder."""
+    total_s = sum(s.seconds for s in steps)
+    compiled = sum(s.compiled for s in steps)
+    if as_json:
+        _print_json(
+            {
+                "cache_dir": str(cache_dir),
+                "seconds": total_s,
+                "compiled": compiled,
+                "steps": [s._asdict() for s in steps],
+            }
+        )
+        return
+    what = f"compiled {compiled} kernels" if compiled else "every kernel was cached already"
+    console.print(f"warmed up in {total_s:.1f} s: {what}, cache {cache_dir}", highlight=False)

@@ -113,12 +113,17 @@ def truth_clearance(flight, body: BodyShape, gate_mesh=None) -> dict:
             else:
                 clearance[i, j] = fcl.distance(drone, obj, fcl.DistanceRequest(), fcl.DistanceResult())
     # fcl treats the gate mesh as a surface: a body wholly inside a bar touches no
-    # triangle, so the body's centre is also tested against the solid (exact sign)
+    # triangle, so the body's centre is also tested against the solid (exact sign); the
+    # standard gate by its closed form (no distance kernel to compile on a first replay)
+    from ..gate import gate_distance_m
     from ..geometry.distance import signed_distance
 
     for j, (pos, q) in enumerate(zip(flight.truth_position_m, truth_wxyz)):
         local = gate_from_world_points(flight.pose_position_m, GatePose(pos, q))
-        inside = signed_distance(local, obstacle, gradient=False) < 0
+        if gate_mesh is None:
+            inside = gate_distance_m(local) == 0.0  # the closed solid: on its surface is contact too
+        else:
+            inside = signed_distance(local, obstacle, gradient=False) < 0
         clearance[inside, j] = 0.0
     hit = clearance <= 0
     i_min = int(np.argmin(clearance.min(axis=1)))
