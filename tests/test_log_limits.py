@@ -14,6 +14,7 @@ import pytest
 
 from sbc_cli.errors import LogError
 from sbc_cli.frames import rotation_from_quaternion, usable_quaternions
+from sbc_cli.logs import chunks as chunk_module
 from sbc_cli.logs import inspect_log, iter_log_messages, read_log
 from sbc_cli.logs import scan as scan_module
 
@@ -67,11 +68,11 @@ def _log(path: Path, n: int, compression: str = "zstd", chunk_size: int = 1 << 2
 def test_a_chunk_with_more_records_than_the_limit_is_refused(tmp_path, monkeypatch, compression, fast, walk):
     path = _log(tmp_path / "a.mcap", 40, compression)  # one chunk: 3 schemas, 3 channels, 120 messages
     assert len(read_log(path, fast=fast).pose_time_ns) == 40
-    monkeypatch.setattr(scan_module, "MAX_CHUNK_RECORDS", 126)
+    monkeypatch.setattr(chunk_module, "MAX_CHUNK_RECORDS", 126)
     if walk:
-        monkeypatch.setattr(scan_module, "_WALK_ABOVE_BYTES", 0)
+        monkeypatch.setattr(chunk_module, "_WALK_ABOVE_BYTES", 0)
     assert len(read_log(path, fast=fast).pose_time_ns) == 40  # 126 records: at the limit
-    monkeypatch.setattr(scan_module, "MAX_CHUNK_RECORDS", 125)
+    monkeypatch.setattr(chunk_module, "MAX_CHUNK_RECORDS", 125)
     for read in (read_log, inspect_log, lambda p, fast: list(iter_log_messages(p, fast=fast))):
         with pytest.raises(LogError, match=r"chunk at byte offset \d+ holds more than 125 records .*bomb") as err:
             read(path, fast=fast)
@@ -83,17 +84,17 @@ def test_walking_while_decompressing_reads_the_same_messages(tmp_path, monkeypat
     """Chunks decompressed in 1 KiB pieces and walked record by record: the same log, cut-off chunks included."""
     path = _log(tmp_path / "a.mcap", 300, compression, chunk_size=20_000)
     want = read_log(path)
-    monkeypatch.setattr(scan_module, "_WALK_ABOVE_BYTES", 0)
-    monkeypatch.setattr(scan_module, "_PIECE_BYTES", 1024)
+    monkeypatch.setattr(chunk_module, "_WALK_ABOVE_BYTES", 0)
+    monkeypatch.setattr(chunk_module, "_PIECE_BYTES", 1024)
     got = read_log(path)
     np.testing.assert_array_equal(got.pose_time_ns, want.pose_time_ns)
     np.testing.assert_array_equal(got.gate_position_m, want.gate_position_m)
     cut = tmp_path / "cut.mcap"
     data = path.read_bytes()
     cut.write_bytes(data[: len(data) // 2])
-    monkeypatch.setattr(scan_module, "_WALK_ABOVE_BYTES", 1 << 62)
+    monkeypatch.setattr(chunk_module, "_WALK_ABOVE_BYTES", 1 << 62)
     whole = read_log(cut)
-    monkeypatch.setattr(scan_module, "_WALK_ABOVE_BYTES", 0)
+    monkeypatch.setattr(chunk_module, "_WALK_ABOVE_BYTES", 0)
     walked = read_log(cut)
     np.testing.assert_array_equal(walked.pose_time_ns, whole.pose_time_ns)
     assert walked.warnings == whole.warnings and "recovered" in whole.warnings[-1]
@@ -148,7 +149,7 @@ def test_a_memory_error_while_decompressing_names_the_chunk(tmp_path, monkeypatc
     def no_memory(chunk, declared, partial):
         raise MemoryError()
 
-    monkeypatch.setattr(scan_module, "_decompress", no_memory)
+    monkeypatch.setattr(chunk_module, "_decompress", no_memory)
     with pytest.raises(LogError, match=r"chunk at byte offset \d+ declares \d+ bytes decompressed; not enough memory"):
         read_log(path)
 

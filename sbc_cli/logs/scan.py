@@ -8,8 +8,8 @@ The public scan API is :class:`Scan`::
         ...                         # scan.channels / scan.schemas: defined so far
 
 Every size a file declares is checked *before* it is allocated: a chunk's decompressed size
-(:data:`MAX_CHUNK_BYTES`, and decompression is bounded by it), the records in a chunk
-(:data:`MAX_CHUNK_RECORDS`, counted before their arrays exist) and the length of every record
+(:data:`MAX_CHUNK_BYTES`, and decompression is bounded by it: :mod:`.chunks`), the records in a
+chunk (:data:`MAX_CHUNK_RECORDS`, counted before their arrays exist) and the length of every record
 that is read (:data:`MAX_RECORD_BYTES`); records the readers do not need (attachments, indexes,
 unknown opcodes) are skipped by seeking, whatever their size. Breaking a limit is a
 :class:`LogError`. A damaged chunk is skipped; damaged framing or a truncated file ends the
@@ -26,7 +26,6 @@ from __future__ import annotations
 import io
 import struct
 import warnings
-import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -35,6 +34,16 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..errors import LogError
+from . import chunks as _chunks
+from .chunks import (
+    MAX_CHUNK_BYTES,
+    MAX_CHUNK_RATIO,
+    MAX_CHUNK_RECORDS,
+    MAX_RATIO_FLOOR_BYTES,
+    ChunkDamaged,
+    TooManyRecords,
+    inflate,
+)
 from .types import ChannelInfo, LogWarning
 
 __all__ = [
@@ -56,16 +65,6 @@ __all__ = [
     "summary_message_counts",
 ]
 
-# A chunk may not declare more than this decompressed size: the default mcap writer makes
-# 1 MiB chunks, so anything near this is either a crafted file or not a flight log.
-MAX_CHUNK_BYTES = 1 << 30
-# ... nor expand more than this many times its compressed size (zstd on JSON gives ~10-50x);
-# below MAX_RATIO_FLOOR_BYTES the ratio is not checked, since tiny chunks can compress oddly.
-MAX_CHUNK_RATIO = 1000
-MAX_RATIO_FLOOR_BYTES = 1 << 20
-# ... nor hold more records than this: their arrays take about 120 bytes a record, a record can
-# be 9 bytes, and a 1 MiB chunk of the smallest messages (31 bytes) holds 33,825
-MAX_CHUNK_RECORDS = 1 << 22
 # A record that is read (a chunk, a message outside chunks, a schema, channel, metadata or
 # header record) may not be longer than this; the rest are skipped by seeking, at any size.
 MAX_RECORD_BYTES = MAX_CHUNK_BYTES + (1 << 20)
@@ -85,10 +84,6 @@ MESSAGE_HEADER_BYTES = MESSAGE_RECORD.size  # 31: a message record before its pa
 MERGE_BYTES = 4 << 20
 
 
-class ChunkDamaged(Exception):
-    """A chunk cannot be decompressed or parsed; the records after it may still be."""
-
-
 def _content_errors() -> tuple[type[BaseException], ...]:
     from mcap.exceptions import McapError
 
@@ -102,132 +97,10 @@ CONTENT_ERRORS = _content_errors()
 
 def _too_many_records(n: int, offset: int, path: Path) -> LogError:
     return LogError(
-        f"chunk at byte offset {offset} holds more than {MAX_CHUNK_RECORDS} records ({n} counted); "
+        f"chunk at byte offset {offset} holds more than {_chunks.MAX_CHUNK_RECORDS} records ({n} counted); "
         "refusing to read it (a decompression bomb, or not a flight log)",
         path,
     )
-
-
-class _TooManyRecords(Exception):
-    """A chunk holds more than MAX_CHUNK_RECORDS records (the scan words the error)."""
-
-
-_PIECE_BYTES = 1 << 20  # decompressed per call: asking for the whole chunk at once allocates it up front
-# chunks declared larger than this are walked record by record while they decompress, so that a
-# chunk of millions of tiny records is refused after MAX_CHUNK_RECORDS of them (38 MiB), not 1 GiB
-_WALK_ABOVE_BYTES = 64 << 20
-
-
-def _zstd_pieces(packed: bytes, budget: int) -> Iterator[bytes]:
-    import zstandard
-
-    # stream_reader, not decompress(): decompress() allocates whatever content size
-    # the zstd frame header claims, which a crafted file can set to anything
-    with zstandard.ZstdDecompressor().stream_reader(io.BytesIO(packed), read_across_frames=True) as reader:
-        while budget > 0:
-            piece = reader.read(min(_PIECE_BYTES, budget))
-            if not piece:
-                return
-            budget -= len(piece)
-            yield piece
-
-
-def _lz4_pieces(packed: bytes, budget: int) -> Iterator[bytes]:
-    import lz4.frame
-
-    d = lz4.frame.LZ4FrameDecompressor()
-    piece = d.decompress(packed, max_length=min(_PIECE_BYTES, budget))
-    while True:
-        budget -= len(piece)
-        if piece:
-            yield piece
-        if d.eof or d.needs_input or budget <= 0:  # the frame's end, the input's end (cut off), enough
-            return
-        piece = d.decompress(b"", max_length=min(_PIECE_BYTES, budget))
-
-
-def _collect(pieces: Iterator[bytes], walk: bool) -> bytes:
-    """The pieces joined; with ``walk``, their records counted as they come (_TooManyRecords
-    past MAX_CHUNK_RECORDS, ChunkDamaged at a message record shorter than its fields)."""
-    if not walk:
-        return b"".join(pieces)
-    from ._record_kernels import SCAN_SHORT_MESSAGE, count_records
-
-    buf, pos, count = bytearray(), 0, 0
-    for piece in pieces:
-        buf += piece
-        view = np.frombuffer(buf, np.uint8)[pos:]
-        n, code, stop = count_records(view)
-        del view  # buf cannot grow while a view of it exists
-        count, pos = count + int(n), pos + int(stop)
-        if count > MAX_CHUNK_RECORDS:
-            raise _TooManyRecords(count)
-        if code == SCAN_SHORT_MESSAGE:
-            raise ChunkDamaged(f"message record at byte {pos} of the chunk is shorter than its fields")
-    return bytes(buf)
-
-
-def inflate(chunk, offset: int, path: Path, partial_of: int | None = None) -> bytes:
-    """Decompress a chunk's records, refusing absurd declared sizes before allocating.
-
-    ``partial_of`` is the record length of a chunk cut off by truncation: then whatever
-    prefix of the records decompresses is returned, without the size and CRC checks.
-    """
-    partial = partial_of is not None
-    declared = chunk.uncompressed_size
-    packed = partial_of if partial else len(chunk.data)
-    if declared > MAX_CHUNK_BYTES or (declared > MAX_RATIO_FLOOR_BYTES and declared > MAX_CHUNK_RATIO * max(packed, 1)):
-        raise LogError(
-            f"chunk at byte offset {offset} declares {declared} bytes decompressed from "
-            f"{packed} (limit {MAX_CHUNK_BYTES} bytes, {MAX_CHUNK_RATIO}x); refusing to "
-            "decompress (corrupted file or decompression bomb)",
-            path,
-        )
-    try:
-        data = _decompress(chunk, declared, partial)
-    except MemoryError:
-        raise LogError(
-            f"chunk at byte offset {offset} declares {declared} bytes decompressed; not enough memory to decompress it",
-            path,
-        ) from None
-    if partial:
-        return data[:declared]
-    if len(data) != declared:
-        raise ChunkDamaged(
-            f"decompressed to {len(data)}{'+' if len(data) > declared else ''} bytes, declared {declared}"
-        )
-    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
-        raise ChunkDamaged("CRC mismatch")
-    return data
-
-
-def _decompress(chunk, declared: int, partial: bool) -> bytes:
-    """The chunk's records, at most ``declared + 1`` bytes of them (ChunkDamaged: not
-    decompressible; with ``partial``, what came out before the damage)."""
-    if chunk.compression == "":
-        return chunk.data
-    if chunk.compression == "zstd":
-        import zstandard
-
-        pieces, damage = _zstd_pieces(chunk.data, declared + 1), zstandard.ZstdError
-    elif chunk.compression == "lz4":
-        pieces, damage = _lz4_pieces(chunk.data, declared + 1), RuntimeError  # what lz4.frame raises
-    else:
-        raise ChunkDamaged(f"unsupported compression {chunk.compression!r}")
-    got: list[bytes] = []
-
-    def keep() -> Iterator[bytes]:  # the pieces, and what came before damage
-        for piece in pieces:
-            got.append(piece)
-            yield piece
-
-    walk = declared > _WALK_ABOVE_BYTES
-    try:
-        return _collect(keep() if partial else pieces, walk)
-    except damage as exc:
-        if partial:  # a cut-off stream: keep what came out before the cut
-            return b"".join(got)
-        raise ChunkDamaged(f"{chunk.compression}: {exc}") from exc
 
 
 def _message_tuple(body, length: int) -> tuple:
@@ -249,7 +122,7 @@ def chunk_records(data: bytes, partial: bool = False) -> list:
     Messages are tuples ``(channel_id, log_time, data, publish_time, sequence)``; schemas
     and channels are ``mcap.records`` objects. A record that does not fit is damage,
     except with ``partial`` (a cut-off chunk), where the records before it are returned.
-    More than :data:`MAX_CHUNK_RECORDS` records raise ``_TooManyRecords``.
+    More than :data:`.chunks.MAX_CHUNK_RECORDS` records raise ``TooManyRecords``.
     """
     from mcap.data_stream import ReadDataStream
     from mcap.records import Channel, Message, Schema
@@ -258,10 +131,10 @@ def chunk_records(data: bytes, partial: bool = False) -> list:
     append = records.append
     unpack_head = RECORD_HEAD.unpack_from
     unpack_message = MESSAGE_RECORD.unpack_from
-    if end > 9 * MAX_CHUNK_RECORDS:  # then count first: the loop below is Python
+    if end > 9 * _chunks.MAX_CHUNK_RECORDS:  # then count first: the loop below is Python
         n = _count_records(data)
-        if n > MAX_CHUNK_RECORDS:
-            raise _TooManyRecords(n)
+        if n > _chunks.MAX_CHUNK_RECORDS:
+            raise TooManyRecords(n)
     while pos < end:
         if end - pos >= 31:  # the hot path: a whole message record, parsed in place
             opcode, length, channel_id, sequence, log_time, publish_time = unpack_message(data, pos)
@@ -409,9 +282,11 @@ def _chunk_columns(data: bytes) -> list:
     from ._record_kernels import SCAN_OK, SCAN_TOO_MANY, scan_records
 
     buf = np.frombuffer(data, dtype=np.uint8)
-    n, opcode, start, length, channel, sequence, log_time, publish_time, code, _ = scan_records(buf, MAX_CHUNK_RECORDS)
+    n, opcode, start, length, channel, sequence, log_time, publish_time, code, _ = scan_records(
+        buf, _chunks.MAX_CHUNK_RECORDS
+    )
     if code == SCAN_TOO_MANY:
-        raise _TooManyRecords(n)
+        raise TooManyRecords(n)
     if code != SCAN_OK:
         return chunk_records(data)
     fields = (start, length, channel, sequence, log_time, publish_time)
@@ -644,7 +519,7 @@ class Scan:
                 except ChunkDamaged as exc:
                     self._problems.append(f"skipped the chunk at byte offset {offset}: {exc}")
                     records = []
-                except _TooManyRecords as exc:
+                except TooManyRecords as exc:
                     raise _too_many_records(exc.args[0], offset, path) from None
                 except CONTENT_ERRORS as exc:  # a corrupt record body (struct.error, EndOfFile, UnicodeError)
                     self._stop(offset, f"corrupted record (opcode 0x{opcode:02x}): {exc!r}")
@@ -699,7 +574,7 @@ class Scan:
             try:
                 chunk = Chunk.read(ReadDataStream(io.BytesIO(f.read(remaining))))
                 records = chunk_records(inflate(chunk, offset, self.path, partial_of=length), partial=True)
-            except _TooManyRecords as exc:
+            except TooManyRecords as exc:
                 raise _too_many_records(exc.args[0], offset, self.path) from None
             except CONTENT_ERRORS:  # nothing more is readable
                 records = []
