@@ -246,3 +246,22 @@ def test_first_compile_notice_on_a_terminal_only_once_and_json_stays_clean(input
     assert code == 0, terminal
     assert "compiling kernels" not in terminal, terminal
     json.loads(stdout)
+
+
+def test_a_closed_stdout_is_not_an_internal_error(inputs, tmp_path):
+    """``sbc inspect log.mcap --json | head -c 0``: the reader goes away; exit 141 (SIGPIPE), nothing on stderr."""
+    import subprocess
+    import sys
+
+    from hostile import _env
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sbc_cli", "inspect", str(inputs / "big.mcap"), "--json"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=_env(None),
+    )
+    proc.stdout.close()  # as head does once it has what it wants (here: before the first line, seconds early)
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 141, err
+    assert "internal error" not in err and "Traceback" not in err, err

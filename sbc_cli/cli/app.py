@@ -161,6 +161,11 @@ def _failure(exc: BaseException, caught, command: str) -> int | None:
         return getattr(interrupted, "exit_code", 130)
     if _state["debug"] or not isinstance(exc, Exception):
         return None
+    if isinstance(exc, BrokenPipeError):
+        # stdout's reader went away (``sbc ... --json | head``): nothing to say, and nobody to say it to
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so that the final flush does not fail again
+        return 141  # 128 + SIGPIPE, what a shell reports for a command stopped by a closed pipe
     if isinstance(exc, SbcError):
         _print_warnings(caught, command)
         _print_error(error_text(exc, command))
