@@ -12,6 +12,7 @@ Ctrl-C or SIGTERM stop a command with exit code 130 or 143 (``sbc_cli.interrupts
 from __future__ import annotations
 
 import functools
+import os
 import sys
 import traceback
 import warnings
@@ -160,6 +161,11 @@ def _failure(exc: BaseException, caught, command: str) -> int | None:
         return getattr(interrupted, "exit_code", 130)
     if _state["debug"] or not isinstance(exc, Exception):
         return None
+    if isinstance(exc, BrokenPipeError):
+        # stdout's reader went away (``sbc ... --json | head``): nothing to say, and nobody to say it to
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so that the final flush does not fail again
+        return 141  # 128 + SIGPIPE, what a shell reports for a command stopped by a closed pipe
     if isinstance(exc, SbcError):
         _print_warnings(caught, command)
         _print_error(error_text(exc, command))
@@ -776,9 +782,18 @@ def experiment_cmd(
     ] = None,
     # --- end of the issue 16 block ---
     force: Annotated[bool, typer.Option("--force", help="Overwrite results in the folder.")] = False,
+    resume: Annotated[
+        bool,
+        typer.Option("--resume", help="Continue a stopped run in the folder: keep its finished trials, fly the rest."),
+    ] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the aggregate as JSON.")] = False,
 ):
-    """Reproduce the paper's experiments: safety and success of the policy with and without the filter."""
+    """Reproduce the paper's experiments: safety and success of the policy with and without the filter.
+
+    Each trial is written as it finishes. A run stopped by Ctrl-C, SIGTERM or an error keeps its
+    finished trials (whole files only) and says so; ``--resume`` then keeps those that verify and
+    flies the rest. A folder this run created is removed again if no trial finished.
+    """
     from ..sim.experiment import ExperimentConfig, run_experiment
 
     guards.check("--seed", seed)
@@ -818,17 +833,51 @@ def experiment_cmd(
             task = bar.add_task("trials", total=total)
             return lambda: (bar.advance(task), interrupts.check())
 
-        # a folder this run creates is removed again if it fails or is interrupted: nothing half-done is left
+        # a stopped run keeps its finished trials (whole files) for --resume; a folder this run
+        # created is removed again if none finished: nothing half-done is left
         created = guards.make_output_folder(out)
         try:
-            summary = run_experiment(cfg, out, jobs=jobs, dask_address=dask, force=force, progress_factory=factory)
+            summary = run_experiment(
+                cfg, out, jobs=jobs, dask_address=dask, force=force, progress_factory=factory, resume=resume
+            )
         except BaseException:
-            guards.remove_created_folder(created)
+            finished = _finished_trials(out)
+            if finished:
+                warnings.warn(
+                    f"{out}: kept {finished} finished trials (whole files); run the same command with --resume "
+                    "to fly the rest",
+                    stacklevel=1,
+                )
+            else:
+                guards.remove_created_folder(created)
             raise
     render.show_experiment(summary, out, console, as_json)
 
 
+def _finished_trials(out: Path) -> int:
+    """How many trial records a stopped experiment left in ``out`` (see ``sim.resume``)."""
+    from ..sim.resume import TRIALS_FOLDER
+
+    try:
+        return sum(1 for p in (out / TRIALS_FOLDER).iterdir() if p.suffix == ".json" and not p.name.startswith("."))
+    except OSError:
+        return 0
+
+
 # ----------------------------------------------------------------------------- inspect
+
+
+@command("warmup")
+def warmup_cmd(
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
+):
+    """Compile every kernel into the cache once (after an install, in a Docker build step), so that
+    no later run waits for a first compile. Prints each step, its time and the cache folder."""
+    from .. import jit
+    from ..warmup import warm_up
+
+    steps = warm_up(progress=None if as_json else lambda step: render.show_warmup_step(step, err_console))
+    render.show_warmup(steps, jit.cache_dir(), console, as_json)
 
 
 @command("inspect")
@@ -864,7 +913,26 @@ def main():
     """Console-script entry point."""
     interrupts.install()  # SIGINT and SIGTERM raise Interrupted: outputs are cleaned up, exit 130 / 143
     sys.unraisablehook = _redeliver_dropped_interrupts
-    app(prog_name="sbc")
+    try:
+        app(prog_name="sbc")
+    except SystemExit as exc:
+        if _state["interrupted"]:
+            _leave_now(exc.code)
+        raise
+
+
+def _leave_now(code) -> None:
+    """Exit after an interrupt without the interpreter's teardown: with numba/LLVM loaded and a
+    worker pool forked it takes seconds (1.7 s of 2 s of an interrupted experiment). Every cleanup
+    of ours has run by now (``with`` / ``finally``); the atexit handlers are run here."""
+    import atexit
+
+    run_exit_handlers = getattr(atexit, "_run_exitfuncs", None)
+    if run_exit_handlers is not None:
+        run_exit_handlers()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code if isinstance(code, int) else 1)
 
 
 if __name__ == "__main__":  # pragma: no cover

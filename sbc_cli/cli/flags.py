@@ -154,8 +154,10 @@ PARAMETER_FLAGS: dict[str, dict[str, str]] = {
         "bound_violations": "--bound-violations",
         "bound_excess": "--bound-excess",
         "body": "--body",
+        "resume": "--resume",
     },
     "inspect": {},
+    "warmup": {},
 }
 
 # snake_case parameters a command's messages also list as values the user types

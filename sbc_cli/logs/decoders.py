@@ -38,6 +38,8 @@ class Decoders:
         """Decode one message; raise ValueError if it cannot be."""
         try:
             return self.decoder(channel_id)(data)
+        except MemoryError:
+            raise
         except Exception as exc:  # noqa: BLE001 - a broken payload, whatever the decoder says
             raise ValueError(f"cannot decode: {exc!r}") from exc
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from .bag import resolve_log, scans
-from .scan import MessageBatch
+from .scan import MessageBatch, memory_errors_named
 
 __all__ = ["MAX_TF_MESSAGES", "inspect_log", "suggest_replay"]
 
@@ -142,14 +142,15 @@ def inspect_log(path: str | Path, *, fast: bool = True) -> dict:
         one), ``metadata`` and ``warnings``; for a bag also ``storage``, ``files`` and
         ``bag`` (the rosbag2 metadata, None without a metadata.yaml); ``tf_frames`` (one
         dict per TF edge: ``parent``, ``child``, ``static``, ``topic``, ``count``,
-        ``rate_hz`` by log time) and ``replay`` (:func:`suggest_replay`).
+        ``rate_hz`` by log time) and ``replay`` (:func:`suggest_replay`); ``attachments`` (how
+        many attachment records, never read) and ``attachment_bytes`` (their length).
     """
     path = Path(path)
     source = resolve_log(path)
     single = len(source.files) == 1
     per: dict[tuple, list] = {}  # channel key -> [info, count, first, last]
     frames = _Frames()
-    size = messages = 0
+    size = messages = attachments = attachment_bytes = 0
     profile = library = ""
     complete = True
     metadata: dict = {}
@@ -183,34 +184,37 @@ def inspect_log(path: str | Path, *, fast: bool = True) -> dict:
                         problems.append(f"topic {info.topic}: cannot parse its schema; its TF frames are not listed")
             return tf_of[cid]
 
-        for batch in scan.batches():
-            if type(batch) is MessageBatch:  # per channel: count, first and last time
-                for cid in np.unique(batch.channel).tolist():
-                    sel = batch.channel == cid
-                    t = batch.log_time[sel]
-                    entry = per[key_of(cid)]
-                    entry[1] += len(t)
-                    entry[2] = int(t.min()) if entry[2] is None else min(entry[2], int(t.min()))
-                    entry[3] = int(t.max()) if entry[3] is None else max(entry[3], int(t.max()))
-                    tf = tf_channel(cid)
+        with memory_errors_named(scan):
+            for batch in scan.batches():
+                if type(batch) is MessageBatch:  # per channel: count, first and last time
+                    for cid in np.unique(batch.channel).tolist():
+                        sel = batch.channel == cid
+                        t = batch.log_time[sel]
+                        entry = per[key_of(cid)]
+                        entry[1] += len(t)
+                        entry[2] = int(t.min()) if entry[2] is None else min(entry[2], int(t.min()))
+                        entry[3] = int(t.max()) if entry[3] is None else max(entry[3], int(t.max()))
+                        tf = tf_channel(cid)
+                        if tf is not None:
+                            starts, ends = batch.start[sel].tolist(), batch.end[sel].tolist()
+                            for time, a, b in zip(t.tolist(), starts, ends):
+                                frames.add(tf[0], tf[1], tf[2], time, batch.data[a:b])
+                    continue
+                for channel_id, log_time, data, *_ in batch:
+                    entry = per[key_of(channel_id)]
+                    entry[1] += 1
+                    entry[2] = log_time if entry[2] is None else min(entry[2], log_time)
+                    entry[3] = log_time if entry[3] is None else max(entry[3], log_time)
+                    tf = tf_channel(channel_id)
                     if tf is not None:
-                        starts, ends = batch.start[sel].tolist(), batch.end[sel].tolist()
-                        for time, a, b in zip(t.tolist(), starts, ends):
-                            frames.add(tf[0], tf[1], tf[2], time, batch.data[a:b])
-                continue
-            for channel_id, log_time, data, *_ in batch:
-                entry = per[key_of(channel_id)]
-                entry[1] += 1
-                entry[2] = log_time if entry[2] is None else min(entry[2], log_time)
-                entry[3] = log_time if entry[3] is None else max(entry[3], log_time)
-                tf = tf_channel(channel_id)
-                if tf is not None:
-                    frames.add(tf[0], tf[1], tf[2], log_time, data)
+                        frames.add(tf[0], tf[1], tf[2], log_time, data)
         for cid in scan.channels:  # channels without messages are listed too
             key_of(cid)
         label = source.label(file)
         problems.extend(f"{label}: {w}" if label else w for w in scan.warnings())
         size += scan.size
+        attachments += getattr(scan, "attachments", 0)  # a .db3 has none
+        attachment_bytes += getattr(scan, "attachment_bytes", 0)
         messages += scan.messages
         complete = complete and scan.complete
         profile, library = profile or scan.profile, library or scan.library
@@ -250,6 +254,8 @@ def inspect_log(path: str | Path, *, fast: bool = True) -> dict:
         "schemas": sorted({c["schema"] for c in channels if c["schema"]}),
         "encodings": sorted({c["message_encoding"] for c in channels}),
         "channels": channels,
+        "attachments": attachments,
+        "attachment_bytes": attachment_bytes,
         "metadata": metadata,
         "warnings": problems,
     }

@@ -35,6 +35,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..errors import InputError, LogError
+from ..frames import usable_quaternions
 from .bag import LogSource, resolve_log, scans
 from .columns import cdr_rows, cdr_stamps, cdr_standard, json_fields, json_rows
 from .decoders import Decoders as _Decoders
@@ -50,7 +51,7 @@ from .rows import (
     stamp_ns,
     truth_rows,
 )
-from .scan import MessageBatch, Scan, first_seen, summary_message_counts
+from .scan import MessageBatch, Scan, first_seen, memory_errors_named, summary_message_counts
 from .schemas import (
     BOUNDS_METADATA,
     ROLE_TYPES,
@@ -65,7 +66,11 @@ from .tf_messages import TfCollector, pose_frame_id
 from .topic_rows import TopicRows
 from .types import DEFAULT_TOPICS, ChannelInfo, FlightLog, LogTopics
 
-__all__ = ["read_log"]
+__all__ = ["MAX_GATE_ID", "read_log"]
+
+#: gate ids are whole numbers 0..MAX_GATE_ID; a message with another is skipped and counted
+#: (the replay keeps a column per distinct gate id, so that also bounds the gates of a log)
+MAX_GATE_ID = 999
 
 _NS = 1_000_000_000
 TIME_SOURCES = ("log", "stamp")
@@ -74,6 +79,23 @@ MAX_MULTI_ROW_BYTES = 1 << 20
 # roles whose messages may share a time (several gates at once); the others strictly increase
 _SAME_TIME_ROLES = ("gate", "truth")
 _MALFORMED = (ValueError, KeyError, TypeError, AttributeError, OverflowError)
+_QUATERNION = {"pose": slice(3, 7), "gate": slice(4, 8), "truth": slice(4, 8)}  # the (x, y, z, w) of a row
+
+
+def _unusable(role: str, rows: np.ndarray) -> dict[int, str]:
+    """Why rows (n, W) of ``role`` cannot be used, by row index: non-finite values (a gate's
+    bounds may be NaN: unknown), a quaternion that is no rotation, a gate id that is not one."""
+    finite = np.isfinite(rows[:, :8] if role == "gate" else rows).all(axis=1)
+    why = dict.fromkeys(np.flatnonzero(~finite).tolist(), "non-finite values")
+    rotation = usable_quaternions(rows[:, _QUATERNION[role]]) if role in _QUATERNION else finite
+    for i in np.flatnonzero(finite & ~rotation).tolist():
+        why[i] = "zero-length quaternion (no rotation)"
+    if role in ("gate", "truth"):
+        ids = rows[:, 0]
+        whole = (ids >= 0) & (ids <= MAX_GATE_ID) & (ids == np.floor(ids))
+        for i in np.flatnonzero(finite & rotation & ~whole).tolist():
+            why[i] = f"gate id {ids[i]:g} is not a whole number in 0..{MAX_GATE_ID}"
+    return why
 
 
 class _Route(NamedTuple):
@@ -178,6 +200,7 @@ class _LogReader:
         self.role_of = {topic: role for role, topic in self.roles.items() if role != "gate"}
         self.skipped: dict[str, int] = {}
         self.reasons: dict[str, str] = {}  # topic -> why its first message was skipped
+        self.first_skipped: dict[str, tuple[int, int]] = {}  # topic -> (index on the topic, log time)
         self.topic_problems: dict[str, str] = {}  # topic -> a problem of the topic (TopicProblem)
         self.per_topic: dict[str, TopicRows] = {}  # in the order topics are first seen
         self.schema_of: dict[str, str] = {}  # topic -> canonical type
@@ -198,7 +221,8 @@ class _LogReader:
             self.checked.clear()
             self.cdr_ok.clear()
             self.generation = scan.generation
-            self._read_file(scan)
+            with memory_errors_named(scan):
+                self._read_file(scan)
             self._file_done(file, scan)
         return self._flight_log()
 
@@ -326,9 +350,11 @@ class _LogReader:
         self.pose_frames[channel_id] = frame
 
     # -- per message (the reference)
-    def _skip(self, topic: str, why: str) -> None:
+    def _skip(self, topic: str, why: str, index: int, time_ns: int) -> None:
         self.skipped[topic] = self.skipped.get(topic, 0) + 1
-        self.reasons.setdefault(topic, why)
+        if topic not in self.reasons:
+            self.reasons[topic] = why
+            self.first_skipped[topic] = (index, time_ns)
 
     def _take(self, route: _Route, data: bytes, log_time: int) -> tuple:
         """(rows, frame, None, time) of one message, or (None, None, why it is skipped, None).
@@ -344,6 +370,8 @@ class _LogReader:
             )
         try:
             payload = route.decode(data)
+        except MemoryError:
+            raise
         except Exception as exc:  # noqa: BLE001 - a broken payload, whatever the decoder says
             return None, None, f"malformed message (cannot decode: {exc!r})", None
         try:
@@ -364,6 +392,10 @@ class _LogReader:
             return None, None, f"malformed message ({exc})", None
         if not finite:
             return None, None, "non-finite values", None
+        if route.role != "command" and new:
+            why = _unusable(route.role, np.asarray(new, dtype=float).reshape(len(new), -1))
+            if why:
+                return None, None, why[min(why)], None
         return new, frame, None, time
 
     def _stamp(self, route: _Route, payload) -> int:
@@ -397,7 +429,7 @@ class _LogReader:
                 self._pose_frame(channel_id, route, data)
             new, frame, why, time = self._take(route, data, log_time)
             if why is not None:
-                self._skip(acc.topic, why)
+                self._skip(acc.topic, why, acc.count - 1, log_time)
                 continue
             if frame is not None:
                 acc.frames.add(frame)
@@ -452,12 +484,14 @@ class _LogReader:
         cid = int(batch.channel[sel[0]])
         if role == "pose" and cid not in self.pose_frames:
             self._pose_frame(cid, route, data[int(starts[0]) : int(ends[0])])
+        base = acc.count - len(sel)  # the index of message sel[0] on its topic
+        log_times = batch.log_time[sel]
         is_json = json_fields(kind) is not None
         if not route.fast or (self.stamped and is_json):  # message by message (JSON stamps: not in the tries)
-            for t, a, b in zip(times.tolist(), starts.tolist(), ends.tolist()):
+            for k, (t, a, b) in enumerate(zip(times.tolist(), starts.tolist(), ends.tolist())):
                 new, frame, why, time = self._take(route, data[a:b], t)
                 if why is not None:
-                    self._skip(acc.topic, why)
+                    self._skip(acc.topic, why, base + k, t)
                 else:
                     if frame is not None:
                         acc.frames.add(frame)
@@ -493,12 +527,12 @@ class _LogReader:
                 keep[i] = True
                 if frame is not None:
                     frame_of[i] = frame
-        fin = np.isfinite(rows[:, :8] if role == "gate" else rows).all(axis=1)
-        for i in np.flatnonzero(ok & ~fin).tolist():
-            why_of[i] = "non-finite values"
+        checked = np.flatnonzero(ok)  # (the others were checked by _take)
+        for i, why in _unusable(role, rows[checked]).items():
+            why_of[int(checked[i])] = why
         if why_of:
             for i in sorted(why_of):
-                self._skip(acc.topic, why_of[i])
+                self._skip(acc.topic, why_of[i], base + i, int(log_times[i]))  # (times may be stamps)
             keep[list(why_of)] = False
         if frames is not None:
             names, code = frames
@@ -588,7 +622,9 @@ class _LogReader:
                 raise LogError(f"{what} {roles[role]} mixes frames {sorted(frames[role])}", path)
 
         problems = [
-            f"skipped {n} messages on {topic}: {self.reasons[topic]}" for topic, n in sorted(self.skipped.items())
+            f"skipped {n} messages on {topic}: {self.reasons[topic]} (the first: message {self.first_skipped[topic][0]}"
+            f" at {_fmt_ns(self.first_skipped[topic][1])})"
+            for topic, n in sorted(self.skipped.items())
         ]
         problems += self.file_warnings
         if self.strict and problems:

@@ -140,11 +140,11 @@ _WORLD_FRAMES = {"world", "map"}
 _BODY_FRAMES = {"body", "base_link", "drone"}
 # commands also accept odom as a world frame (sbc always did: the drift of odom is small at a command's scale)
 _COMMAND_WORLD_FRAMES = _WORLD_FRAMES | {"odom"}
-_GATE_FRAME_RE = re.compile(r"^(world|drone)/gate_(\d+)$")
+_GATE_FRAME_RE = re.compile(r"^(world|drone)/gate_(\d{1,18})$")  # an id that fits int64 (the reader bounds it)
 # mavros' setpoint_velocity plugin: the velocity is in the ENU local frame whatever header.frame_id
 # says (its mav_frame parameter, default LOCAL_NED, which mavros converts from ENU)
 _MAVROS_TOPIC_RE = re.compile(r"(^|/)setpoint_velocity/cmd_vel(_unstamped)?$")
-_TRAILING_INT_RE = re.compile(r"(\d+)$")
+_TRAILING_INT_RE = re.compile(r"(?<!\d)(\d{1,18})$")  # a whole trailing integer that fits int64 (the reader bounds it)
 
 
 class TopicProblem(ValueError):
