@@ -124,7 +124,9 @@ def test_interrupted_build_map_stops_between_slabs(tmp_path):
 
 def test_interrupted_inflate_stops_within_a_second(inputs, tmp_path):
     """Roll, pitch and yaw: minutes in manifold3d's unions (C++ holding the GIL), run in a child process."""
+    # a fine tolerance: a minute of unions (the 0.3 m map's own tolerance finishes in seconds)
     args = ["--translation-m", "0.1,0.1,0.1", "--yaw-deg", "10", "--pitch-deg", "10", "--roll-deg", "10"]
+    args += ["--tolerance-m", "0.05"]
     out = tmp_path / "out"
     out.mkdir()
     proc = start_sbc("inflate", inputs / "m.h5", "-o", out / "i.h5", *args)
