@@ -165,7 +165,9 @@ def main(argv=None) -> int:
     t = time.perf_counter()
     with open_output(work / "bench-enc.mcap", log, flight.encoding, flight.metadata, force=True) as copied:
         r, d_min, h_min = filtered.result, filtered.d_min, filtered.h_min
-        write_results(copied(), flight.cmd_frame, flight.command_channel, al, r, d_min, h_min)
+        write_results(
+            copied(), flight.cmd_frame, flight.command_channel, al, r, d_min, h_min, gate_id=filtered.binding_gate_id
+        )
     t_encode = time.perf_counter() - t
 
     parts = {

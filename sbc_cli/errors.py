@@ -18,6 +18,7 @@ __all__ = [
     "BoundsError",
     "LogError",
     "OutputExistsError",
+    "UncheckedError",
 ]
 
 
@@ -61,3 +62,16 @@ class OutputExistsError(SbcError):
 
     def __init__(self, path: str | Path):
         super().__init__("already exists (pass --force to overwrite)", path)
+
+
+class UncheckedError(LogError):
+    """A replay checked no command against any gate (a safety check that checked nothing is no all-clear).
+
+    ``reports`` holds the replay reports when several logs were replayed (each says whether it was checked).
+    """
+
+    exit_code = 3
+
+    def __init__(self, message: str, path: str | Path | None = None, *, parameter: str | None = None, reports=()):
+        super().__init__(message, path, parameter=parameter)
+        self.reports = list(reports)

@@ -22,6 +22,7 @@ from .errors import InputError
 __all__ = [
     "GatePose",
     "rotation_from_quaternion",
+    "usable_quaternions",
     "WXYZ_COLUMNS_OF_XYZW",
     "quaternion_wxyz_from_xyzw",
     "quaternion_xyzw_from_wxyz",
@@ -58,6 +59,14 @@ def _normalised_quaternion(q) -> np.ndarray:
     if (nrm < _MIN_QUAT_NORM).any():
         raise InputError("quaternion_wxyz has zero length; it does not describe a rotation")
     return q / nrm[..., None]
+
+
+def usable_quaternions(quaternions) -> np.ndarray:
+    """(...,) bool: finite and |q| >= 1e-12 (a rotation can be made of it), for q (..., 4) in either order."""
+    q = np.asarray(quaternions, dtype=float)
+    with np.errstate(over="ignore", invalid="ignore"):
+        nrm = np.sqrt(np.einsum("...k,...k->...", q, q))
+    return np.isfinite(q).all(axis=-1) & np.isfinite(nrm) & (nrm >= _MIN_QUAT_NORM)
 
 
 def rotation_from_quaternion(quaternion_wxyz) -> np.ndarray:

@@ -14,12 +14,13 @@ import pytest
 from typer.testing import CliRunner
 
 from sbc_cli.cli.app import app
-from sbc_cli.errors import InputError, LogError, OutputExistsError
+from sbc_cli.errors import InputError, LogError, OutputExistsError, UncheckedError
 from sbc_cli.filter.barrier import FilterConfig, sbc_rows
 from sbc_cli.logs import LogTopics, LogWriter, read_log
 from sbc_cli.maps.build import build_map
 from sbc_cli.maps.sample import DistanceMap
 from sbc_cli.replay import BodyShape, active_poses, align, parse_body, replay_log, replay_many
+from sbc_cli.replay.report import UNCHECKED_REASONS
 from sbc_cli.sim.simulator import simulate
 
 T0 = 1_700_000_000 * 10**9
@@ -149,6 +150,8 @@ def test_into_the_bar_is_modified_tangent_is_not(tmp_path, replay_map, dmap):
     rep = replay_log(log, replay_map, out=out)
     n = 40
     assert rep.steps == n and rep.skipped_stale_steps == 0 and rep.skipped_nonfinite == {}
+    assert rep.commands == n and rep.checked_steps == n and rep.skipped_messages == {}
+    assert rep.unchecked_steps == dict.fromkeys(UNCHECKED_REASONS, 0) and rep.unchecked_error is None
     assert rep.modified_steps == n // 4 and rep.modified_percent == pytest.approx(25.0)
     assert rep.infeasible_steps == 0 and rep.collision_status_steps == 0
     assert set(rep.per_gate) == {"0", "1"}
@@ -156,8 +159,10 @@ def test_into_the_bar_is_modified_tangent_is_not(tmp_path, replay_map, dmap):
         "steps_in_view": n,
         "modified_steps": n // 4,
         "min_distance_m": pytest.approx(rep.min_distance_m),
+        "steps_in_map": n,
     }
     assert rep.per_gate["1"]["steps_in_view"] == n
+    assert rep.per_gate["1"]["steps_in_map"] == 0  # 25 m away: outside its map's grid
     # the map's certified distance is a lower bound of the exact 0.525 m, within a cell diagonal
     assert 0.525 - 0.1 * math.sqrt(3) <= rep.min_distance_m <= 0.525
     assert rep.per_gate["1"]["min_distance_m"] > 20.0
@@ -194,7 +199,7 @@ def test_into_the_bar_is_modified_tangent_is_not(tmp_path, replay_map, dmap):
     diags = [json.loads(m.data) for *_, m in got["/sbc/diagnostics"]]
     assert [d["modified"] for d in diags] == changed.tolist()
     assert all(d["feasible"] for d in diags)
-    assert all(d["gate_id"] == -1 for d in diags)  # two gates in view
+    assert all(d["gate_id"] == 0 for d in diags)  # two gates in view: gate 0's row binds (gate 1 is 25 m away)
     assert all(d["d_m"] == pytest.approx(rep.min_distance_m) for d in diags)
     assert all(d["margin"] >= -1e-9 for d in diags)
     assert all(abs(d["margin"]) < 1e-6 for d, c in zip(diags, changed) if c)  # the row is active
@@ -380,7 +385,8 @@ def test_stale_gate_estimate_gives_no_row(tmp_path, replay_map):
     diags = [json.loads(m.data) for *_, m in read_mcap(out)["/sbc/diagnostics"]]
     assert all(d["d_m"] is None and d["h"] is None for d in diags[15:])  # no gate in view: unknown
     assert all(d["d_m"] is not None for d in diags[:15])
-    assert all(d["gate_id"] == 0 for d in diags)
+    assert [d["gate_id"] for d in diags] == [0] * 15 + [-1] * (n - 15)  # -1: no gate in view
+    assert rep.checked_steps == 15 and rep.unchecked_steps["stale_gate_estimate"] == n - 15
     rep = replay_log(log, replay_map, max_age_s=0.1)
     assert rep.per_gate["0"]["steps_in_view"] == 12  # steps 0..11
     assert rep.modified_steps == 12
@@ -520,8 +526,11 @@ def test_truth_uses_the_gate_orientation(tmp_path, replay_map):
     hit = truth_log(tmp_path / "hit.mcap", [g1 + [-10, 0, 0], g1 + [-0.9, 0.0, 0.0]], gates=gates)
     clear = truth_log(tmp_path / "clear.mcap", [g1 + [-10, 0, 0], g1 + [0.0, 0.9, 0.0]], gates=gates)
     body = BodyShape("box", (0.2, 0.2, 0.2))  # (a box: see test_truth_sphere_collision for spheres)
-    th = replay_log(hit, replay_map, body=body).truth
-    tc = replay_log(clear, replay_map, body=body).truth
+    # the estimates name gate 0 only, 20 m away: no command is checked against a gate's map
+    with pytest.raises(UncheckedError, match="2 with the drone outside every gate's map grid"):
+        replay_log(hit, replay_map, body=body)
+    th = replay_log(hit, replay_map, body=body, allow_unchecked=True).truth
+    tc = replay_log(clear, replay_map, body=body, allow_unchecked=True).truth
     assert th["per_gate"]["1"]["collisions"] == 1 and th["per_gate"]["0"]["collisions"] == 0
     assert tc["collisions"] == 0
     # gate frame: the box spans x in [0.8, 1.0], |y|, |z| <= 0.1 in front of the opening;
@@ -749,10 +758,19 @@ def test_cli_missing_topic(tmp_path, replay_map):
     # renamed topics find nothing either, and say so
     res = CliRunner().invoke(app, ["replay", str(log), "--map", str(replay_map), "--pose-topic", "/odom"])
     assert res.exit_code != 0 and "/odom" in res.stderr and len(res.stderr.strip().splitlines()) == 1
-    # without a gate topic the log replays (no rows)
-    res = CliRunner().invoke(app, ["replay", str(log), "--map", str(replay_map), "--gate-topic", "", "--json"])
+    # without a gate topic nothing is checked: an error, one line with the counts
+    args = ["replay", str(log), "--map", str(replay_map), "--gate-topic", ""]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 3 and res.stderr.strip().splitlines() == [
+        f"error: {log}: no command was checked against a gate: 0 of 1 commands (1 with no gate estimate); "
+        "--allow-unchecked accepts a replay that checked nothing"
+    ]
+    # unless accepted: the log replays (no rows), and the report says it
+    res = CliRunner().invoke(app, [*args, "--json", "--allow-unchecked"])
     assert res.exit_code == 0, res.output
-    assert json.loads(res.stdout)[0]["modified_steps"] == 0
+    rep = json.loads(res.stdout)[0]
+    assert rep["modified_steps"] == 0 and rep["checked_steps"] == 0
+    assert rep["unchecked_steps"]["no_gate_estimate"] == 1 and "1 with no gate estimate" in rep["unchecked_error"]
 
 
 def test_cli_no_commands(tmp_path, replay_map):

@@ -24,7 +24,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from .. import interrupts
-from ..errors import InputError, SbcError
+from ..errors import InputError, SbcError, UncheckedError
 from . import guards, render
 from .flags import error_text, message_with_flags
 from .options import (
@@ -537,8 +537,22 @@ def replay_cmd(
     noise_ball_mps: NoiseBallMps = NOISE_BALL_MPS,
     force: Annotated[bool, typer.Option("--force", help="Overwrite outputs.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the report(s) as JSON.")] = False,
+    # no false all-clear (issue 13, item 0)
+    allow_unchecked: Annotated[
+        bool,
+        typer.Option(
+            "--allow-unchecked",
+            help="Exit 0 even if no command was checked against a gate (the report still says so). Without it "
+            "such a replay fails with exit code 3 (with several logs: after every log, if any was unchecked).",
+        ),
+    ] = False,
 ):
-    """Replay logged flights through the safety filter: where it steps in, by how much, and how close each gate came."""
+    """Replay logged flights through the safety filter: where it steps in, by how much, and how close each gate came.
+
+    A command is checked when at least one gate is in view (a fresh estimate) with the drone inside that gate's
+    map grid; the summary counts the others by reason (stale pose, no gate estimate, no fresh estimate, outside
+    every map) and the skipped messages by topic and reason. A replay that checked no command is an error.
+    """
     from ..logs import LogTopics
     from ..replay import parse_body, replay_many
 
@@ -550,14 +564,19 @@ def replay_cmd(
     _check_replay_outputs(logs, map_path, out, report, plot, out_dir, dask)
     topics = LogTopics(pose=pose_topic, command=cmd_topic, gate=gate_topic or None, truth=truth_topic or None)
     disable = as_json or not err_console.is_terminal
-    with render.progress_bar("replaying", err_console, disable=disable, counts=True) as bar:
-        task = bar.add_task("replay", total=None)
-        reports = replay_many(
-            logs, map_path, out=out, report_path=report, plot_path=plot, out_dir=out_dir, topics=topics,
-            config=config, max_age_s=max_age_s, body=shape, closed_loop=closed_loop,
-            force=force, cmd_frame=cmd_frame, jobs=jobs, dask_address=dask,
-            progress=_progress(bar, task),
-        )  # fmt: skip
+    try:
+        with render.progress_bar("replaying", err_console, disable=disable, counts=True) as bar:
+            task = bar.add_task("replay", total=None)
+            reports = replay_many(
+                logs, map_path, out=out, report_path=report, plot_path=plot, out_dir=out_dir, topics=topics,
+                config=config, max_age_s=max_age_s, body=shape, closed_loop=closed_loop,
+                force=force, cmd_frame=cmd_frame, jobs=jobs, dask_address=dask,
+                progress=_progress(bar, task), allow_unchecked=allow_unchecked,
+            )  # fmt: skip
+    except UncheckedError as exc:
+        if exc.reports:  # several logs: every report first, then the one line and the exit code
+            render.show_replay(exc.reports, console, as_json)
+        raise
     render.show_replay(reports, console, as_json)
 
 

@@ -103,6 +103,8 @@ PARAMETER_FLAGS: dict[str, dict[str, str]] = {
         "jobs": "--jobs",
         "dask_address": "--dask",
         "force": "--force",
+        # no false all-clear (issue 13, item 0)
+        "allow_unchecked": "--allow-unchecked",
         **_FILTER,
     },
     "simulate": {

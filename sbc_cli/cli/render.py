@@ -156,14 +156,24 @@ def show_replay(reports, console, as_json: bool) -> None:
 
 
 def _replay_tables(reports, console) -> None:
-    """One rich table: a row per log (and the gate breakdown of a single log)."""
-    from rich.markup import escape
+    """What was not checked first (it changes what the rest means), then one rich table: a row per
+    log (and the gate breakdown of a single log), then the skipped messages."""
     from rich.table import Table
+
+    from ..replay.report import unchecked_summary
+
+    for r in reports:
+        name = escape(Path(r.log).name)
+        if r.unchecked_error is not None:
+            console.print(f"[bold red]NOT CHECKED[/] {name}: {escape(r.unchecked_error)}", highlight=False)
+        elif r.checked_steps < r.commands:
+            console.print(f"[bold yellow]PARTLY CHECKED[/] {name}: {escape(unchecked_summary(r))}", highlight=False)
 
     t = Table(title="sbc replay", title_justify="left")
     for col in (
         "log",
         "steps",
+        "checked",
         "modified",
         "infeasible",
         "mean |u*-u~|",
@@ -178,9 +188,12 @@ def _replay_tables(reports, console) -> None:
         return "-" if v is None else f.format(v)
 
     for r in reports:
+        style = "bold red" if r.checked_steps == 0 else "bold yellow" if r.checked_steps < r.commands else ""
+        checked = f"{r.checked_steps} of {r.commands} ({r.checked_percent:.1f}%)"
         t.add_row(
             escape(Path(r.log).name),
             str(r.steps),
+            f"[{style}]{checked}[/]" if style else checked,
             f"{r.modified_steps} ({r.modified_percent:.1f}%)",
             str(r.infeasible_steps),
             fmt(r.mean_correction_mps),
@@ -192,13 +205,25 @@ def _replay_tables(reports, console) -> None:
     console.print(t)
     if len(reports) == 1 and reports[0].per_gate:
         g = Table(title="per gate", title_justify="left")
-        for col in ("gate", "steps in view", "modified", "min d (m)", "true clearance (m)"):
+        for col in ("gate", "steps in view", "in its map", "modified", "min d (m)", "true clearance (m)"):
             g.add_column(col)
         truth = reports[0].truth.get("per_gate", {}) if reports[0].truth else {}
         for gid, v in reports[0].per_gate.items():
             tc = truth.get(gid, {}).get("min_clearance_m")
-            g.add_row(gid, str(v["steps_in_view"]), str(v["modified_steps"]), fmt(v["min_distance_m"]), fmt(tc))
+            g.add_row(
+                gid,
+                str(v["steps_in_view"]),
+                str(v.get("steps_in_map", "-")),
+                str(v["modified_steps"]),
+                fmt(v["min_distance_m"]),
+                fmt(tc),
+            )
         console.print(g)
+    for r in reports:
+        prefix = f"{escape(Path(r.log).name)}: " if len(reports) > 1 else ""
+        for topic, reasons in r.skipped_messages.items():
+            counts = ", ".join(f"{n} {why}" for why, n in reasons.items())
+            console.print(f"{prefix}skipped messages on {escape(topic)}: {counts}", highlight=False)
     for r in reports:  # (warnings reach the user through the warnings module, once)
         if r.output:
             console.print(f"wrote [bold]{escape(r.output)}[/]", highlight=False)

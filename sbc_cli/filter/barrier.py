@@ -231,6 +231,10 @@ class FilterResult(NamedTuple):
         Unit gradient of d per gate, world frame.
     h : ndarray (N, G)
         d^2 - R^2, m^2 (-inf in collision, NaN for a gate not in view).
+    in_map : ndarray (N, G) bool
+        The state lies in the gate's map grid (its row comes from the stored distances);
+        False outside the grid (the row is the map's outside-the-box bound) and for a gate
+        not in view.
     """
 
     u: np.ndarray
@@ -241,6 +245,7 @@ class FilterResult(NamedTuple):
     d: np.ndarray
     grad: np.ndarray
     h: np.ndarray
+    in_map: np.ndarray
 
 
 class SafetyFilter:
@@ -345,6 +350,7 @@ class SafetyFilter:
             d=np.empty((N, G)),
             grad=np.empty((N, G, 3)),
             h=np.empty((N, G)),
+            in_map=np.empty((N, G), bool),
         )
         for b, part in blocks:
             for whole, piece in zip(out, part, strict=True):
@@ -445,6 +451,7 @@ class SafetyFilter:
             d=d,
             grad=grad,
             h=h,
+            in_map=inmap,
         )
 
     def step(self, position_world, u_nominal_world, gate_poses: Sequence[GatePose]) -> FilterResult:
@@ -465,7 +472,7 @@ class SafetyFilter:
         FilterResult
             The fields of :meth:`filter` without the N axis: u (3,), modified, feasible,
             status (numpy scalars: bool, bool, int8), margin (float64), d (G,), grad (G, 3),
-            h (G,).
+            h (G,), in_map (G,).
 
         Notes
         -----
@@ -509,17 +516,19 @@ class SafetyFilter:
                         out[3],
                         out[4 : 4 + G],
                         out[4 + G : 4 + 4 * G].reshape(G, 3),
-                        out[4 + 4 * G :],
+                        out[4 + 4 * G : 4 + 5 * G],
+                        out[4 + 5 * G :] != 0,
                     )
                 return self._rejected(position_world, u_nominal_world, gate_poses)
         # any map, any pose shape: the map's own sample, then the compiled rows and QP
         xb, ub, act = self._checked(
             np.reshape(position_world, (1, 3)), np.reshape(u_nominal_world, (1, 3)), gate_poses, None
         )
-        d, grad, coll, _ = self._sample(xb, gate_poses, act)
+        d, grad, coll, inmap = self._sample(xb, gate_poses, act)
         u, st, margin, h, code = prep.from_samples(d[0], grad[0], coll[0], np.array(ub[0]), prep.params)
         if code == 0:
-            return FilterResult(u, _MODIFIED[st], _FEASIBLE[st], _STATUS[st], np.float64(margin), d[0], grad[0], h)
+            margin = np.float64(margin)
+            return FilterResult(u, _MODIFIED[st], _FEASIBLE[st], _STATUS[st], margin, d[0], grad[0], h, inmap[0])
         return self._rejected(position_world, u_nominal_world, gate_poses)
 
     #: The earlier name of :meth:`step` (the same method).

@@ -35,6 +35,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..errors import LogError
+from ..frames import usable_quaternions
 from .columns import cdr_rows, cdr_standard, json_fields, json_rows
 from .rows import ROW_WIDTH, command_row, gate_row, pose_row, truth_rows
 from .scan import MessageBatch, Scan, first_seen, report_problems, summary_message_counts
@@ -48,6 +49,27 @@ _ROW_OF = {"pose": pose_row, "command": command_row, "gate": gate_row}
 # roles whose messages may share a time (several gates at once); the others strictly increase
 _SAME_TIME_ROLES = ("gate", "truth")
 _MALFORMED = (ValueError, KeyError, TypeError, AttributeError, OverflowError)
+
+#: why a message is skipped, as ``FlightLog.skipped_reasons`` counts it
+SKIP_REASONS = ("malformed", "non-finite", "zero quaternion", "unknown frame")
+ZERO_QUATERNION = "zero quaternion (|q| < 1e-12: no rotation)"
+# the quaternion's columns in a row of each role (rows.ROW_WIDTH's layouts)
+_QUATERNION = {"pose": slice(3, 7), "gate": slice(4, 8), "truth": slice(4, 8)}
+
+
+def skip_reason(why: str) -> str:
+    """The :data:`SKIP_REASONS` entry of a skipped message's explanation ``why``.
+
+    A frame the role does not read (``frame_id``, a command frame that is neither world nor
+    body) is ``"unknown frame"``; any other decode or field problem is ``"malformed"``.
+    """
+    if why.startswith("non-finite"):
+        return "non-finite"
+    if why.startswith("zero quaternion"):
+        return "zero quaternion"
+    if "frame" in why:
+        return "unknown frame"
+    return "malformed"
 
 
 _json_scan = json.JSONDecoder().scan_once  # what json.loads runs, minus its wrapping
@@ -282,6 +304,7 @@ class _LogReader:
             self.roles["truth"] = topics.truth
         self.role_of = {topic: role for role, topic in self.roles.items()}
         self.skipped: dict[str, int] = {}
+        self.skipped_reasons: dict[str, dict[str, int]] = {}  # topic -> reason -> count
         self.reasons: dict[str, str] = {}  # topic -> why its first message was skipped
         self.per_topic: dict[str, _Topic] = {}  # in the order topics are first seen
         self.schema_of: dict[str, str] = {}  # role -> canonical type
@@ -364,6 +387,9 @@ class _LogReader:
     def _skip(self, topic: str, why: str) -> None:
         self.skipped[topic] = self.skipped.get(topic, 0) + 1
         self.reasons.setdefault(topic, why)
+        counts = self.skipped_reasons.setdefault(topic, {})
+        reason = skip_reason(why)
+        counts[reason] = counts.get(reason, 0) + 1
 
     @staticmethod
     def _take(route: _Route, data: bytes) -> tuple:
@@ -379,6 +405,8 @@ class _LogReader:
                 return None, None, f"malformed message ({exc})"
             if not np.all(np.isfinite(np.asarray(new, dtype=float))):
                 return None, None, "non-finite values"
+            if len(new) and not usable_quaternions(np.asarray(new, dtype=float)[:, 4:8]).all():
+                return None, None, ZERO_QUATERNION
             return new, None, None
         try:
             row, frame = _ROW_OF[route.role](route.kind, payload)
@@ -388,6 +416,9 @@ class _LogReader:
             return None, None, f"malformed message ({exc})"
         if not finite:
             return None, None, "non-finite values"
+        quat = _QUATERNION.get(route.role)
+        if quat is not None and not usable_quaternions(row[quat]):
+            return None, None, ZERO_QUATERNION
         return [row], frame, None
 
     def _read_messages(self, batch: list[tuple]) -> None:
@@ -487,6 +518,10 @@ class _LogReader:
         fin = np.isfinite(rows[:, :8] if role == "gate" else rows).all(axis=1)
         for i in np.flatnonzero(ok & ~fin).tolist():
             why_of[i] = "non-finite values"
+        quat = _QUATERNION.get(role)
+        if quat is not None:
+            for i in np.flatnonzero(ok & fin & ~usable_quaternions(rows[:, quat])).tolist():
+                why_of[i] = ZERO_QUATERNION
         if why_of:
             for i in sorted(why_of):
                 self._skip(acc.topic, why_of[i])
@@ -596,6 +631,7 @@ class _LogReader:
             command_channel=command_info,
             message_counts=counts,
             skipped=dict(sorted(self.skipped.items())),
+            skipped_reasons={t: dict(sorted(c.items())) for t, c in sorted(self.skipped_reasons.items())},
             metadata=metadata,
             warnings=tuple(problems),
         )

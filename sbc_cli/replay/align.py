@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import InputError, LogError
+from ..errors import InputError, LogError, UncheckedError
 from ..frames import WXYZ_COLUMNS_OF_XYZW, GatePose, concatenate_quaternions, rotation_from_quaternion
 
 __all__ = ["Aligned", "align", "active_poses", "check_max_age_s", "rotate_rows"]
@@ -77,7 +77,11 @@ def align(flight, max_age_s: float = 0.25) -> Aligned:
     pi, fresh = _latest(flight.pose_time_ns, tc, age)
     keep = np.flatnonzero(fresh)
     if len(keep) == 0:
-        raise LogError(f"no command has a drone pose within {max_age_s:g} s before it", flight.path)
+        raise UncheckedError(
+            f"no command has a drone pose within {max_age_s:g} s before it: 0 of {len(tc)} commands "
+            "were checked against a gate",
+            flight.path,
+        )
     del fresh
     t = _rows_at(tc, keep)
     pose = _rows_at(pi, keep)

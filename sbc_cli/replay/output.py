@@ -54,13 +54,16 @@ def open_output(out, log_path, encoding: str, metadata: dict, force: bool):
             job.result()  # a copy error is not lost when the caller did not wait
 
 
-def write_results(w, cmd_frame: str, like, al: Aligned, r, d_min: np.ndarray, h_min: np.ndarray) -> None:
+def write_results(
+    w, cmd_frame: str, like, al: Aligned, r, d_min: np.ndarray, h_min: np.ndarray, gate_id: np.ndarray | None = None
+) -> None:
     """Safe commands, diagnostics and arrows into the open LogWriter ``w``, topic by topic in blocks of steps.
 
     ``r`` holds the per-step filter results (``u`` (k, 3) world, ``margin``, ``modified``,
     ``feasible``, ``status``), ``d_min`` and ``h_min`` (k,) the per-step minima over the gates
-    in view (NaN: none). The safe command is written in ``cmd_frame`` with the message type
-    of the input command channel ``like``.
+    in view (NaN: none), ``gate_id`` (k,) the id of the gate whose row binds at each step
+    (``FilteredSteps.binding_gate_id``; -1: no gate in view; None: -1 throughout). The safe
+    command is written in ``cmd_frame`` with the message type of the input command channel ``like``.
     """
     from ..filter.barrier import FilterStatus
 
@@ -70,7 +73,6 @@ def write_results(w, cmd_frame: str, like, al: Aligned, r, d_min: np.ndarray, h_
         return rotate_rows(al.quat_wxyz[b], r.u[b], inverse=True)
 
     names = {int(s): s.name for s in FilterStatus}
-    G = len(al.gate_ids)
     k = len(al.time_ns)
     blocks = [slice(a, min(a + _BLOCK, k)) for a in range(0, k, _BLOCK)]
     for b in blocks:
@@ -85,7 +87,7 @@ def write_results(w, cmd_frame: str, like, al: Aligned, r, d_min: np.ndarray, h_
             modified=r.modified[b],
             feasible=r.feasible[b],
             status=status[r.status[b].astype(np.int64) + 128],
-            gate_id=int(al.gate_ids[0]) if G == 1 else -1,
+            gate_id=-1 if gate_id is None else gate_id[b],
         )
     for b in blocks:
         w.write_scene_arrows_batch(al.time_ns[b], al.position_m[b], al.u_nominal_world[b], r.u[b])

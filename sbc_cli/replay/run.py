@@ -18,22 +18,27 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, UncheckedError
 from .align import Aligned, active_poses, align
-from .report import ReplayReport, summarize
+from .report import ReplayReport, summarize, unchecked_message
 from .truth import BodyShape, truth_clearance
 
 __all__ = ["GateStats", "FilteredSteps", "filter_aligned", "replay_log", "replay_many"]
 
 
+_ACCEPT = "allow_unchecked accepts a replay that checked nothing"
+
+
 @dataclass(frozen=True)
 class GateStats:
-    """What the replay keeps of one gate: steps in view, modified steps where its row binds, and
-    the smallest distance in view (m, clipped at 0; inf if never in view)."""
+    """What the replay keeps of one gate: steps in view, modified steps where its row binds, the
+    smallest distance in view (m, clipped at 0; inf if never in view), and the steps in view
+    where the drone lies inside the gate's map grid."""
 
     steps_in_view: int
     modified_steps: int
     min_distance_m: float
+    steps_in_map: int = 0
 
 
 @dataclass(frozen=True)
@@ -41,11 +46,18 @@ class FilteredSteps:
     """The filter over a whole aligned log (k steps), as the replay keeps it.
 
     ``result`` is a FilterResult with the per-step fields (``u`` (k, 3), ``modified``,
-    ``feasible``, ``status``, ``margin``); its ``d``, ``grad`` and ``h`` are None: per gate
-    and step they would be most of the replay's memory. ``correction_mps`` (k,) is
+    ``feasible``, ``status``, ``margin``); its ``d``, ``grad``, ``h`` and ``in_map`` are None:
+    per gate and step they would be most of the replay's memory. ``correction_mps`` (k,) is
     |u* - u~|; ``d_min`` and ``h_min`` (k,) are, per step, the smallest distance (clipped at 0)
     and the smallest finite h over the gates in view (NaN: none; h is -inf in collision,
     those steps are counted by their status instead); ``gates`` one GateStats per gate.
+
+    ``binding_gate_id`` (k,) int64 is, per step, the id of the gate whose row binds: the least
+    slack a.u* - b of its certificate row at the safe command among the gates in view (the row
+    that sets ``margin``; a gate in collision binds first; ties: the first gate in id order),
+    -1 where no gate is in view. ``in_view_steps`` counts the steps with at least one gate in
+    view, ``checked_steps`` those with at least one gate in view whose map grid holds the
+    drone (see :func:`filter_aligned`).
     """
 
     result: object
@@ -53,17 +65,33 @@ class FilteredSteps:
     d_min: np.ndarray
     h_min: np.ndarray
     gates: tuple[GateStats, ...]
+    binding_gate_id: np.ndarray | None = None
+    in_view_steps: int = 0
+    checked_steps: int = 0
 
 
 def filter_aligned(filt, al: Aligned) -> FilteredSteps:
-    """The SafetyFilter ``filt`` over the aligned log ``al``, block by block, reduced to what the replay reports."""
+    """The SafetyFilter ``filt`` over the aligned log ``al``, block by block, reduced to what the replay reports.
+
+    A step is *checked* when at least one gate is in view (a fresh estimate, or a fixed gate)
+    and the drone lies inside that gate's map grid (``FilterResult.in_map``): its row then
+    comes from the map's stored distances. A gate in view with the drone outside its grid
+    still gives a row, from the map's outside-the-box lower bound (distance to the box plus
+    the smallest distance on its boundary, see :mod:`sbc_cli.maps.sample`); it is sound, but
+    it knows nothing of the gate's shape, and a replay whose drone never enters any gate's
+    grid is most likely a frame or topic error: those steps are not counted as checked.
+    """
     from ..filter.barrier import FilterResult
 
     k, G = al.gate_active.shape
     u, status, margin = np.empty((k, 3)), np.empty(k, np.int8), np.empty(k)
     modified, feasible = np.empty(k, bool), np.empty(k, bool)
     corr, d_min, h_min = np.empty(k), np.empty(k), np.empty(k)
+    binding = np.full(k, -1, np.int64)
     in_view, bound, closest = np.zeros(G, np.int64), np.zeros(G, np.int64), np.full(G, np.inf)
+    in_map = np.zeros(G, np.int64)
+    viewed = checked = 0
+    ids = np.asarray(al.gate_ids, dtype=np.int64)
     blocks = filt.filter_blocks(al.position_m, al.u_nominal_world, active_poses(al), active=al.gate_active)
     for b, r in blocks:
         act = al.gate_active[b]
@@ -76,26 +104,39 @@ def filter_aligned(filt, al: Aligned) -> FilteredSteps:
         d_min[b], h_min[b] = d.min(axis=1, initial=np.inf), h.min(axis=1, initial=np.inf)
         np.minimum(closest, d.min(axis=0, initial=np.inf), out=closest)
         in_view += act.sum(axis=0)
-        bound += (r.modified[:, None] & _binding_rows(r, act, filt.config)).sum(axis=0)
+        mapped = act & r.in_map
+        in_map += mapped.sum(axis=0)
+        checked += int(mapped.any(axis=1).sum())
+        if G:
+            slack, tight = _row_slack(r, act, filt.config)
+            bound += (r.modified[:, None] & tight).sum(axis=0)
+            seen = act.any(axis=1)
+            viewed += int(seen.sum())
+            binding[b] = np.where(seen, ids[np.argmin(slack, axis=1)], -1)
     d_min[np.isinf(d_min)] = np.nan
     h_min[np.isinf(h_min)] = np.nan
-    r = FilterResult(u=u, modified=modified, feasible=feasible, status=status, margin=margin, d=None, grad=None, h=None)
-    gates = tuple(GateStats(int(n), int(m), float(c)) for n, m, c in zip(in_view, bound, closest))
-    return FilteredSteps(r, corr, d_min, h_min, gates)
+    r = FilterResult(u, modified, feasible, status, margin, d=None, grad=None, h=None, in_map=None)
+    gates = tuple(GateStats(int(n), int(m), float(c), int(s)) for n, m, c, s in zip(in_view, bound, closest, in_map))
+    return FilteredSteps(r, corr, d_min, h_min, gates, binding, viewed, checked)
 
 
-def _binding_rows(r, active: np.ndarray, config) -> np.ndarray:
-    """(n, G) bool: the gate's certificate is tight at the safe command, or the gate is in collision."""
+def _row_slack(r, active: np.ndarray, config) -> tuple[np.ndarray, np.ndarray]:
+    """Per gate, the slack a.u* - b of its row at the safe command, (n, G): +inf for a gate not in
+    view, -inf in collision; and (n, G) bool: the row is tight (or the gate in collision)."""
     from ..filter.barrier import sbc_rows
 
-    out = np.zeros(active.shape, dtype=bool)
+    slack = np.full(active.shape, np.inf)
+    tight = np.zeros(active.shape, dtype=bool)
     step, gate = np.nonzero(active)  # the rows of gates in view only
     d = r.d[step, gate]
     A, b = sbc_rows(np.where(d >= 0, d, 0.0)[:, None], r.grad[step, gate][:, None], config)
-    slack = np.einsum("ni,ni->n", A[:, 0], r.u[step]) - b[:, 0]
+    s = np.einsum("ni,ni->n", A[:, 0], r.u[step]) - b[:, 0]
     tol = 1e-7 * (1.0 + np.abs(b[:, 0]))
-    out[step, gate] = (slack <= tol) | (d < 0)
-    return out
+    collide = d < 0
+    tight[step, gate] = (s <= tol) | collide
+    s[collide] = -np.inf
+    slack[step, gate] = s
+    return slack, tight
 
 
 def _closed_loop(filt, al: Aligned) -> np.ndarray:
@@ -132,6 +173,7 @@ def replay_log(
     force: bool = False,
     cmd_frame: str | None = None,
     progress=None,
+    allow_unchecked: bool = False,
 ) -> ReplayReport:
     """Replay ``log_path`` through the filter with the map ``map_path`` (see the module docstring).
 
@@ -156,6 +198,16 @@ def replay_log(
         Override the frame of the logged commands.
     progress : callable, optional
         ``progress(done, total)`` is called as the output log is written (steps).
+    allow_unchecked : bool
+        Accept a replay in which no command was checked against a gate (see
+        :mod:`.report`): the report says so in ``unchecked_error``. Without it such a replay
+        raises :class:`~sbc_cli.errors.UncheckedError` before any output is written (a log
+        in which no command has a fresh pose raises it in any case: nothing can be replayed).
+
+    Returns
+    -------
+    ReplayReport
+        With ``commands`` = ``checked_steps`` + the sum of ``unchecked_steps``.
     """
     from ..atomic import atomic_path, check_writable
     from ..filter.barrier import FilterConfig, SafetyFilter
@@ -187,13 +239,18 @@ def replay_log(
         al = align(flight, max_age_s)
         t_s = (al.time_ns - flight.start_time_ns) / 1e9
         truth = truth_clearance(flight, body) if body is not None else {}
-        cmd_frame, like, skipped, problems = flight.cmd_frame, flight.command_channel, flight.skipped, flight.warnings
+        cmd_frame, like, problems = flight.cmd_frame, flight.command_channel, flight.warnings
+        commands, skipped = len(flight.cmd_time_ns), flight.skipped_reasons
         # past alignment the per-message arrays are not needed: the filter reuses their memory
         del flight
         filt = SafetyFilter(dmap, config)
         filtered = filter_aligned(filt, al)
-        rep = summarize(log_path, map_path, al, t_s, filtered)
-        rep.skipped_nonfinite, rep.warnings, rep.truth = dict(skipped), list(problems), truth
+        rep = summarize(log_path, map_path, al, t_s, filtered, commands=commands, skipped=skipped)
+        rep.warnings, rep.truth = list(problems), truth
+        if rep.checked_steps == 0:
+            rep.unchecked_error = unchecked_message(rep, _roles(topics, skipped))
+            if not allow_unchecked:
+                raise UncheckedError(f"{rep.unchecked_error}; {_ACCEPT}", log_path, parameter="allow_unchecked")
         loop = None
         if closed_loop:
             loop = _closed_loop(filt, al)
@@ -205,7 +262,10 @@ def replay_log(
             k = len(al.time_ns)
             if progress is not None:
                 progress(0, k)
-            write_results(copied(), cmd_frame, like, al, filtered.result, filtered.d_min, filtered.h_min)
+            write_results(
+                copied(), cmd_frame, like, al, filtered.result, filtered.d_min, filtered.h_min,
+                gate_id=filtered.binding_gate_id,
+            )  # fmt: skip
             if progress is not None:
                 progress(k, k)
             rep.output = str(out)
@@ -215,6 +275,20 @@ def replay_log(
         with atomic_path(report_path, force=force) as tmp:
             tmp.write_text(json.dumps(asdict(rep), indent=2, default=float))
     return rep
+
+
+def _roles(topics, topics_seen) -> dict:
+    """topic -> the role it was read for (``"gate"``, ...), for the topics of ``topics_seen``."""
+    from fnmatch import fnmatchcase
+
+    out = {}
+    for role in ("pose", "command", "gate", "truth"):
+        patterns = getattr(topics, role, None)
+        patterns = (patterns,) if isinstance(patterns, str) else tuple(patterns or ())
+        for topic in topics_seen:
+            if topic not in out and any(fnmatchcase(topic, p) for p in patterns):
+                out[topic] = role
+    return out
 
 
 def _replay_job(task, _context=None):
@@ -232,6 +306,7 @@ def replay_many(
     jobs: int = 1,
     dask_address: str | None = None,
     progress=None,
+    allow_unchecked: bool = False,
     **kwargs,
 ) -> list[ReplayReport]:
     """Replay one log (explicit outputs) or several (outputs named after each log in ``out_dir``).
@@ -240,6 +315,11 @@ def replay_many(
     ``dask_address`` (its workers must see the same paths), through the executor that
     ``sbc experiment`` uses. ``progress(done, total)`` counts steps of a single log, or
     logs of several. Other keyword arguments are those of :func:`replay_log`.
+
+    With several logs every log is replayed and its outputs written; a log in which no
+    command was checked says so in its report (``unchecked_error``), and unless
+    ``allow_unchecked`` an :class:`~sbc_cli.errors.UncheckedError` naming those logs is raised
+    at the end, with every report in its ``reports``.
     """
     from ..executor import run_tasks
 
@@ -251,7 +331,14 @@ def replay_many(
     if len(logs) == 1 and out_dir is None and dask_address is None:
         return [
             replay_log(
-                logs[0], map_path, out=out, report_path=report_path, plot_path=plot_path, progress=progress, **kwargs
+                logs[0],
+                map_path,
+                out=out,
+                report_path=report_path,
+                plot_path=plot_path,
+                progress=progress,
+                allow_unchecked=allow_unchecked,
+                **kwargs,
             )
         ]
     if out is not None or report_path is not None or plot_path is not None:
@@ -263,7 +350,8 @@ def replay_many(
         raise InputError("several logs share a file name; their outputs would collide")
     tasks = []
     for log in logs:
-        kw = dict(kwargs, map_path=map_path)
+        # every log runs to its end; the unchecked ones are reported together below
+        kw = dict(kwargs, map_path=map_path, allow_unchecked=True)
         if out_dir is not None:
             out_dir = Path(out_dir)
             if not out_dir.is_dir():
@@ -285,4 +373,17 @@ def replay_many(
         for rep in reports:
             for problem in rep.warnings:
                 warnings.warn(f"{rep.log}: {problem}", LogWarning, stacklevel=2)
+    unchecked = [rep for rep in reports if rep.unchecked_error is not None]
+    if unchecked and not allow_unchecked:
+        if len(unchecked) == 1:
+            raise UncheckedError(
+                unchecked[0].unchecked_error, unchecked[0].log, parameter="allow_unchecked", reports=reports
+            )
+        names = ", ".join(Path(rep.log).name for rep in unchecked[:5]) + (", ..." if len(unchecked) > 5 else "")
+        raise UncheckedError(
+            f"{len(unchecked)} of {len(reports)} logs had no command checked against a gate ({names}; "
+            f"each report says why); {_ACCEPT}",
+            parameter="allow_unchecked",
+            reports=reports,
+        )
     return reports
