@@ -47,8 +47,9 @@ class ReplayReport:
     frame``). ``unchecked_error`` is the error's message when no command was checked (only in
     a report written with ``allow_unchecked`` or by ``replay_many``), else None.
 
-    ``skipped_nonfinite`` (deprecated, kept for readers of the JSON) is ``{topic: count}`` of
-    the ``non-finite`` reason only; before ``skipped_messages`` existed it was always empty.
+    ``skipped_nonfinite`` (deprecated, kept for readers of older reports) is ``{topic: count}``
+    of the ``non-finite`` reason only, as its name says; before ``skipped_messages`` existed it
+    held every skipped message whatever the reason (docs/log-format.md).
     """
 
     log: str
