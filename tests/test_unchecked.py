@@ -22,7 +22,7 @@ from sbc_cli.cli.app import app
 from sbc_cli.errors import LogError, UncheckedError
 from sbc_cli.filter.barrier import FilterConfig
 from sbc_cli.logs import ROS2_MSGDEFS, LogTopics, LogWarning, LogWriter, read_log
-from sbc_cli.logs.reader import SKIP_REASONS
+from sbc_cli.logs.reader import SKIP_REASONS, skip_reason
 from sbc_cli.maps.build import build_map
 from sbc_cli.maps.sample import DistanceMap
 from sbc_cli.replay import align, replay_log, replay_many
@@ -157,6 +157,24 @@ def test_skipped_messages_by_topic_and_reason(tmp_path):
         }, fast
         assert log.skipped == {t: sum(c.values()) for t, c in log.skipped_reasons.items()}
         assert all(set(c) <= set(SKIP_REASONS) for c in log.skipped_reasons.values())
+
+
+@pytest.mark.parametrize(
+    "why, reason",
+    [
+        ("non-finite values", "non-finite"),
+        ("zero quaternion (|q| < 1e-12: no rotation)", "zero quaternion"),
+        ("malformed message (frame_id 'map' is not 'world' or 'body')", "unknown frame"),
+        (
+            "malformed message (TwistStamped: command frame 'odom' is neither a world frame (map) nor ...)",
+            "unknown frame",
+        ),
+        ("malformed message ('frame_id')", "malformed"),  # a missing field
+        ("malformed message (cannot decode: ValueError('short buffer'))", "malformed"),
+    ],
+)
+def test_skip_reason(why, reason):
+    assert skip_reason(why) == reason
 
 
 # --------------------------------------------------------------------------- nothing checked: an error

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -55,19 +56,21 @@ SKIP_REASONS = ("malformed", "non-finite", "zero quaternion", "unknown frame")
 ZERO_QUATERNION = "zero quaternion (|q| < 1e-12: no rotation)"
 # the quaternion's columns in a row of each role (rows.ROW_WIDTH's layouts)
 _QUATERNION = {"pose": slice(3, 7), "gate": slice(4, 8), "truth": slice(4, 8)}
+_FRAME_PROBLEM = re.compile(r"frame(_id)? '[^']*' is (not|neither)\b|unknown frame")
 
 
 def skip_reason(why: str) -> str:
     """The :data:`SKIP_REASONS` entry of a skipped message's explanation ``why``.
 
-    A frame the role does not read (``frame_id``, a command frame that is neither world nor
-    body) is ``"unknown frame"``; any other decode or field problem is ``"malformed"``.
+    A frame the role does not read (``frame_id 'x' is not ...``, ``command frame 'x' is
+    neither ...``, ``unknown frame``) is ``"unknown frame"``; any other decode or field problem
+    (a missing ``frame_id`` field included) is ``"malformed"``.
     """
     if why.startswith("non-finite"):
         return "non-finite"
     if why.startswith("zero quaternion"):
         return "zero quaternion"
-    if "frame" in why:
+    if _FRAME_PROBLEM.search(why):
         return "unknown frame"
     return "malformed"
 
