@@ -610,12 +610,12 @@ def step_on_map(buf, consts, dflat, gflat):
 
     Returns
     -------
-    out : (4 + 6 G,) u (3), margin, then d (G), grad (3 G, gate by gate), h (G), in_map (G, 1.0 or 0.0).
+    out : (4 + 5 G,) u (3), margin, then d (G), grad (3 G, gate by gate), h (G).
     status : int
     code : int, 0; 1: an input the batched path rejects (``out`` is then NaN).
     """
     G = (buf.shape[0] - 6) // 7
-    out = np.empty(4 + 6 * G)
+    out = np.empty(4 + 5 * G)
     x0, x1, x2 = buf[0], buf[1], buf[2]
     if not (math.isfinite(x0) and math.isfinite(x1) and math.isfinite(x2)):
         out[:] = np.nan
@@ -660,7 +660,5 @@ def step_on_map(buf, consts, dflat, gflat):
     out[0], out[1], out[2], out[3] = u[0], u[1], u[2], margin
     out[4 : 4 + G] = d
     out[4 + G : 4 + 4 * G] = grad.reshape(3 * G)
-    out[4 + 4 * G : 4 + 5 * G] = h
-    for j in range(G):
-        out[4 + 5 * G + j] = 1.0 if in_map[j] else 0.0
+    out[4 + 4 * G :] = h
     return out, st, code

@@ -231,10 +231,10 @@ class FilterResult(NamedTuple):
         Unit gradient of d per gate, world frame.
     h : ndarray (N, G)
         d^2 - R^2, m^2 (-inf in collision, NaN for a gate not in view).
-    in_map : ndarray (N, G) bool
+    in_map : ndarray (N, G) bool, or None
         The state lies in the gate's map grid (its row comes from the stored distances);
         False outside the grid (the row is the map's outside-the-box bound) and for a gate
-        not in view.
+        not in view. None from ``step`` (its compiled lookup does not return it).
     """
 
     u: np.ndarray
@@ -245,7 +245,7 @@ class FilterResult(NamedTuple):
     d: np.ndarray
     grad: np.ndarray
     h: np.ndarray
-    in_map: np.ndarray
+    in_map: np.ndarray | None = None
 
 
 class SafetyFilter:
@@ -472,7 +472,7 @@ class SafetyFilter:
         FilterResult
             The fields of :meth:`filter` without the N axis: u (3,), modified, feasible,
             status (numpy scalars: bool, bool, int8), margin (float64), d (G,), grad (G, 3),
-            h (G,), in_map (G,).
+            h (G,); in_map is None.
 
         Notes
         -----
@@ -516,19 +516,17 @@ class SafetyFilter:
                         out[3],
                         out[4 : 4 + G],
                         out[4 + G : 4 + 4 * G].reshape(G, 3),
-                        out[4 + 4 * G : 4 + 5 * G],
-                        out[4 + 5 * G :] != 0,
+                        out[4 + 4 * G :],
                     )
                 return self._rejected(position_world, u_nominal_world, gate_poses)
         # any map, any pose shape: the map's own sample, then the compiled rows and QP
         xb, ub, act = self._checked(
             np.reshape(position_world, (1, 3)), np.reshape(u_nominal_world, (1, 3)), gate_poses, None
         )
-        d, grad, coll, inmap = self._sample(xb, gate_poses, act)
+        d, grad, coll, _ = self._sample(xb, gate_poses, act)
         u, st, margin, h, code = prep.from_samples(d[0], grad[0], coll[0], np.array(ub[0]), prep.params)
         if code == 0:
-            margin = np.float64(margin)
-            return FilterResult(u, _MODIFIED[st], _FEASIBLE[st], _STATUS[st], margin, d[0], grad[0], h, inmap[0])
+            return FilterResult(u, _MODIFIED[st], _FEASIBLE[st], _STATUS[st], np.float64(margin), d[0], grad[0], h)
         return self._rejected(position_world, u_nominal_world, gate_poses)
 
     #: The earlier name of :meth:`step` (the same method).

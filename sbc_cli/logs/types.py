@@ -102,11 +102,11 @@ class FlightLog:
     message_counts : dict, topic -> messages read
     skipped : dict, topic -> messages skipped (non-finite values, zero quaternions, unknown
         frames or undecodable)
-    metadata : dict, MCAP metadata records, name -> {key: value}
-    warnings : tuple of str, what was not read and why
     skipped_reasons : dict, topic -> {reason: messages skipped}, reasons from
         ``reader.SKIP_REASONS`` (``"malformed"``, ``"non-finite"``, ``"zero quaternion"``,
         ``"unknown frame"``); the counts of a topic add up to ``skipped[topic]``
+    metadata : dict, MCAP metadata records, name -> {key: value}
+    warnings : tuple of str, what was not read and why
     """
 
     path: Path
@@ -131,9 +131,9 @@ class FlightLog:
     command_channel: ChannelInfo
     message_counts: dict[str, int] = field(default_factory=dict)
     skipped: dict[str, int] = field(default_factory=dict)
+    skipped_reasons: dict[str, dict[str, int]] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
-    skipped_reasons: dict[str, dict[str, int]] = field(default_factory=dict)
 
     @property
     def has_truth(self) -> bool:

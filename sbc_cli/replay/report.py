@@ -22,7 +22,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["UNCHECKED_REASONS", "ReplayReport", "coverage", "summarize", "unchecked_message", "unchecked_summary"]
+__all__ = [
+    "UNCHECKED_REASONS",
+    "ReplayReport",
+    "complete_report",
+    "coverage",
+    "roles_of_topics",
+    "summarize",
+    "unchecked_message",
+    "unchecked_summary",
+]
 
 #: why a command was not checked against a gate, in the order the reasons are tried
 UNCHECKED_REASONS = ("stale_pose", "no_gate_estimate", "stale_gate_estimate", "outside_map")
@@ -126,11 +135,11 @@ def unchecked_message(rep: ReplayReport, roles: dict | None = None) -> str:
     return f"no command was checked against a gate: 0 of {rep.commands} commands ({detail})"
 
 
-def summarize(log_path, map_path, al, t_s, filtered, *, commands: int | None = None, skipped=None) -> ReplayReport:
+def summarize(log_path, map_path, al, t_s, filtered) -> ReplayReport:
     """The report of an aligned log ``al`` (k steps) through the filter: ``filtered`` is the
-    replay's FilteredSteps, ``t_s`` (k,) the step times from the log's start (s), ``commands``
-    the commands read (default k plus the stale steps), ``skipped`` the reader's
-    ``{topic: {reason: count}}``."""
+    replay's FilteredSteps, ``t_s`` (k,) the step times from the log's start (s). Its
+    ``commands`` are the k steps and the commands align dropped as stale; the skipped
+    messages come from :func:`complete_report`."""
     from ..filter.barrier import FilterStatus
 
     def at_min(values):
@@ -151,9 +160,8 @@ def summarize(log_path, map_path, al, t_s, filtered, *, commands: int | None = N
     }
     dmin, dmin_t = at_min(filtered.d_min)
     hmin, hmin_t = at_min(filtered.h_min)
-    commands = len(t_s) + al.stale_steps if commands is None else int(commands)
+    commands = len(t_s) + al.stale_steps
     checked, unchecked = coverage(commands, al.stale_steps, len(al.gate_ids), filtered)
-    skipped = {t: dict(c) for t, c in (skipped or {}).items()}
     return ReplayReport(
         log=str(log_path),
         map=str(map_path),
@@ -163,7 +171,7 @@ def summarize(log_path, map_path, al, t_s, filtered, *, commands: int | None = N
         infeasible_steps=int((r.status == FilterStatus.INFEASIBLE).sum()),
         collision_status_steps=int((r.status == FilterStatus.COLLISION).sum()),
         skipped_stale_steps=al.stale_steps,
-        skipped_nonfinite={t: c["non-finite"] for t, c in skipped.items() if c.get("non-finite")},
+        skipped_nonfinite={},
         mean_correction_mps=float(corr.mean()),
         max_correction_mps=float(corr.max()),
         min_distance_m=dmin,
@@ -174,5 +182,29 @@ def summarize(log_path, map_path, al, t_s, filtered, *, commands: int | None = N
         commands=commands,
         checked_steps=checked,
         unchecked_steps=unchecked,
-        skipped_messages=skipped,
     )
+
+
+def complete_report(rep: ReplayReport, skipped_reasons: dict, topics=None) -> None:
+    """Set ``rep``'s skipped messages from the reader's ``{topic: {reason: count}}`` (and the
+    deprecated ``skipped_nonfinite``), and its ``unchecked_error`` if no command was checked;
+    ``topics`` (LogTopics) names what each topic carries in that message."""
+    rep.skipped_messages = {t: dict(c) for t, c in skipped_reasons.items()}
+    rep.skipped_nonfinite = {t: c["non-finite"] for t, c in skipped_reasons.items() if c.get("non-finite")}
+    if rep.checked_steps == 0:
+        rep.unchecked_error = unchecked_message(rep, roles_of_topics(topics, skipped_reasons))
+
+
+def roles_of_topics(topics, topics_seen) -> dict:
+    """topic -> the role it was read for (``"gate"``, ...), for the topics of ``topics_seen``
+    (LogTopics entries may be names or globs)."""
+    from fnmatch import fnmatchcase
+
+    out = {}
+    for role in ("pose", "command", "gate", "truth"):
+        patterns = getattr(topics, role, None)
+        patterns = (patterns,) if isinstance(patterns, str) else tuple(patterns or ())
+        for topic in topics_seen:
+            if topic not in out and any(fnmatchcase(topic, p) for p in patterns):
+                out[topic] = role
+    return out

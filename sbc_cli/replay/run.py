@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import InputError, UncheckedError
 from .align import Aligned, active_poses, align
-from .report import ReplayReport, summarize, unchecked_message
+from .report import ReplayReport, summarize
 from .truth import BodyShape, truth_clearance
 
 __all__ = ["GateStats", "FilteredSteps", "filter_aligned", "replay_log", "replay_many"]
@@ -170,10 +170,10 @@ def replay_log(
     max_age_s: float = 0.25,
     body: BodyShape | None = None,
     closed_loop: bool = False,
+    allow_unchecked: bool = False,
     force: bool = False,
     cmd_frame: str | None = None,
     progress=None,
-    allow_unchecked: bool = False,
 ) -> ReplayReport:
     """Replay ``log_path`` through the filter with the map ``map_path`` (see the module docstring).
 
@@ -192,22 +192,18 @@ def replay_log(
         The drone body for the ground-truth check (needs the true gate poses in the log).
     closed_loop : bool
         Also re-integrate the flight with the safe commands.
+    allow_unchecked : bool
+        Accept a replay in which no command was checked against a gate (:mod:`.report`; the
+        report's ``commands`` = ``checked_steps`` + the sum of ``unchecked_steps``): the report
+        says so in ``unchecked_error``. Without it such a replay raises
+        :class:`~sbc_cli.errors.UncheckedError` before any output is written (a log in which
+        no command has a fresh pose raises it in any case: nothing can be replayed).
     force : bool
         Overwrite existing outputs.
     cmd_frame : {"world", "body"}, optional
         Override the frame of the logged commands.
     progress : callable, optional
         ``progress(done, total)`` is called as the output log is written (steps).
-    allow_unchecked : bool
-        Accept a replay in which no command was checked against a gate (see
-        :mod:`.report`): the report says so in ``unchecked_error``. Without it such a replay
-        raises :class:`~sbc_cli.errors.UncheckedError` before any output is written (a log
-        in which no command has a fresh pose raises it in any case: nothing can be replayed).
-
-    Returns
-    -------
-    ReplayReport
-        With ``commands`` = ``checked_steps`` + the sum of ``unchecked_steps``.
     """
     from ..atomic import atomic_path, check_writable
     from ..filter.barrier import FilterConfig, SafetyFilter
@@ -215,6 +211,7 @@ def replay_log(
     from ..maps.sample import DistanceMap
     from .output import open_output, write_results
     from .plot import plot_replay
+    from .report import complete_report
 
     for p in (out, report_path, plot_path):
         if p is not None:
@@ -239,19 +236,18 @@ def replay_log(
         al = align(flight, max_age_s)
         t_s = (al.time_ns - flight.start_time_ns) / 1e9
         truth = truth_clearance(flight, body) if body is not None else {}
-        cmd_frame, like, problems = flight.cmd_frame, flight.command_channel, flight.warnings
-        commands, skipped = len(flight.cmd_time_ns), flight.skipped_reasons
+        cmd_frame, like, skipped, problems = flight.cmd_frame, flight.command_channel, flight.skipped, flight.warnings
+        reasons = flight.skipped_reasons
         # past alignment the per-message arrays are not needed: the filter reuses their memory
         del flight
         filt = SafetyFilter(dmap, config)
         filtered = filter_aligned(filt, al)
-        rep = summarize(log_path, map_path, al, t_s, filtered, commands=commands, skipped=skipped)
-        rep.warnings, rep.truth = list(problems), truth
-        if rep.checked_steps == 0:
-            rep.unchecked_error = unchecked_message(rep, _roles(topics, skipped))
-            if not allow_unchecked:
-                raise UncheckedError(f"{rep.unchecked_error}; {_ACCEPT}", log_path, parameter="allow_unchecked")
+        rep = summarize(log_path, map_path, al, t_s, filtered)
+        rep.skipped_nonfinite, rep.warnings, rep.truth = dict(skipped), list(problems), truth
         loop = None
+        complete_report(rep, reasons, topics)  # the skipped messages by reason; nothing checked: why
+        if rep.unchecked_error is not None and not allow_unchecked:
+            raise UncheckedError(f"{rep.unchecked_error}; {_ACCEPT}", log_path, parameter="allow_unchecked")
         if closed_loop:
             loop = _closed_loop(filt, al)
             rep.closed_loop = {
@@ -275,20 +271,6 @@ def replay_log(
         with atomic_path(report_path, force=force) as tmp:
             tmp.write_text(json.dumps(asdict(rep), indent=2, default=float))
     return rep
-
-
-def _roles(topics, topics_seen) -> dict:
-    """topic -> the role it was read for (``"gate"``, ...), for the topics of ``topics_seen``."""
-    from fnmatch import fnmatchcase
-
-    out = {}
-    for role in ("pose", "command", "gate", "truth"):
-        patterns = getattr(topics, role, None)
-        patterns = (patterns,) if isinstance(patterns, str) else tuple(patterns or ())
-        for topic in topics_seen:
-            if topic not in out and any(fnmatchcase(topic, p) for p in patterns):
-                out[topic] = role
-    return out
 
 
 def _replay_job(task, _context=None):
