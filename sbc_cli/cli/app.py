@@ -495,7 +495,23 @@ def query_cmd(
 # ----------------------------------------------------------------------------- replay
 
 
+def _reports_before_unchecked(fn):
+    """``sbc replay`` of several logs some of which checked nothing: their reports first, then the error line."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except UncheckedError as exc:
+            if exc.reports:
+                render.show_replay(exc.reports, console, kwargs.get("as_json", False))
+            raise
+
+    return wrapper
+
+
 @command("replay")
+@_reports_before_unchecked
 def replay_cmd(
     logs: Annotated[list[Path], typer.Argument(help="Flight log(s) (.mcap).")],
     map_path: Annotated[Path, typer.Option("--map", help="Map (.h5), usually the inflated one.")] = Path(
@@ -564,19 +580,15 @@ def replay_cmd(
     _check_replay_outputs(logs, map_path, out, report, plot, out_dir, dask)
     topics = LogTopics(pose=pose_topic, command=cmd_topic, gate=gate_topic or None, truth=truth_topic or None)
     disable = as_json or not err_console.is_terminal
-    try:
-        with render.progress_bar("replaying", err_console, disable=disable, counts=True) as bar:
-            task = bar.add_task("replay", total=None)
-            reports = replay_many(
-                logs, map_path, out=out, report_path=report, plot_path=plot, out_dir=out_dir, topics=topics,
-                config=config, max_age_s=max_age_s, body=shape, closed_loop=closed_loop,
-                force=force, cmd_frame=cmd_frame, jobs=jobs, dask_address=dask,
-                progress=_progress(bar, task), allow_unchecked=allow_unchecked,
-            )  # fmt: skip
-    except UncheckedError as exc:
-        if exc.reports:  # several logs: every report first, then the one line and the exit code
-            render.show_replay(exc.reports, console, as_json)
-        raise
+    with render.progress_bar("replaying", err_console, disable=disable, counts=True) as bar:
+        task = bar.add_task("replay", total=None)
+        reports = replay_many(
+            logs, map_path, out=out, report_path=report, plot_path=plot, out_dir=out_dir, topics=topics,
+            allow_unchecked=allow_unchecked,
+            config=config, max_age_s=max_age_s, body=shape, closed_loop=closed_loop,
+            force=force, cmd_frame=cmd_frame, jobs=jobs, dask_address=dask,
+            progress=_progress(bar, task),
+        )  # fmt: skip
     render.show_replay(reports, console, as_json)
 
 

@@ -36,7 +36,6 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..errors import LogError
-from ..frames import usable_quaternions
 from .columns import cdr_rows, cdr_standard, json_fields, json_rows
 from .rows import ROW_WIDTH, command_row, gate_row, pose_row, truth_rows
 from .scan import MessageBatch, Scan, first_seen, report_problems, summary_message_counts
@@ -397,6 +396,8 @@ class _LogReader:
     @staticmethod
     def _take(route: _Route, data: bytes) -> tuple:
         """(rows, frame, None) of one message, or (None, None, why it is skipped)."""
+        from ..frames import usable_quaternions
+
         try:
             payload = route.decode(data)
         except Exception as exc:  # noqa: BLE001 - a broken payload, whatever the decoder says
@@ -518,6 +519,8 @@ class _LogReader:
                 keep[i] = True
                 if frame is not None:
                     frame_of[i] = frame
+        from ..frames import usable_quaternions
+
         fin = np.isfinite(rows[:, :8] if role == "gate" else rows).all(axis=1)
         for i in np.flatnonzero(ok & ~fin).tolist():
             why_of[i] = "non-finite values"

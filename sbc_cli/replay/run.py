@@ -87,11 +87,9 @@ def filter_aligned(filt, al: Aligned) -> FilteredSteps:
     u, status, margin = np.empty((k, 3)), np.empty(k, np.int8), np.empty(k)
     modified, feasible = np.empty(k, bool), np.empty(k, bool)
     corr, d_min, h_min = np.empty(k), np.empty(k), np.empty(k)
-    binding = np.full(k, -1, np.int64)
+    binding, ids = np.full(k, -1, np.int64), np.asarray(al.gate_ids, dtype=np.int64)
+    in_map, viewed, checked = np.zeros(G, np.int64), 0, 0  # (the coverage of the report)
     in_view, bound, closest = np.zeros(G, np.int64), np.zeros(G, np.int64), np.full(G, np.inf)
-    in_map = np.zeros(G, np.int64)
-    viewed = checked = 0
-    ids = np.asarray(al.gate_ids, dtype=np.int64)
     blocks = filt.filter_blocks(al.position_m, al.u_nominal_world, active_poses(al), active=al.gate_active)
     for b, r in blocks:
         act = al.gate_active[b]
