@@ -40,8 +40,6 @@ def dmap(tmp_path_factory) -> DistanceMap:
 def assert_same(one, batch_row, exact=True):
     """Every field equal to the batch's row (value, NaN, dtype and shape); u and margin to 1e-12 if not exact."""
     for name, a, b in zip(one._fields, one, batch_row, strict=True):
-        if name == "in_map" and a is None:  # step does not report it (its docstring)
-            continue
         a, b = np.asarray(a), np.asarray(b)
         assert a.dtype == b.dtype and a.shape == b.shape, name
         if not exact and name in ("u", "margin"):

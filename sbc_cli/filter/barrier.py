@@ -32,6 +32,7 @@ __all__ = [
     "FilterStatus",
     "FilterConfig",
     "FilterResult",
+    "BatchFilterResult",
     "SafetyFilter",
     "sbc_rows",
     "noise_constant",
@@ -231,10 +232,9 @@ class FilterResult(NamedTuple):
         Unit gradient of d per gate, world frame.
     h : ndarray (N, G)
         d^2 - R^2, m^2 (-inf in collision, NaN for a gate not in view).
-    in_map : ndarray (N, G) bool, or None
-        The state lies in the gate's map grid (its row comes from the stored distances);
-        False outside the grid (the row is the map's outside-the-box bound) and for a gate
-        not in view. None from ``step`` (its compiled lookup does not return it).
+
+    The results of :meth:`SafetyFilter.filter` and ``filter_blocks`` are a
+    :class:`BatchFilterResult`: the same fields, and ``in_map`` beside them.
     """
 
     u: np.ndarray
@@ -245,7 +245,23 @@ class FilterResult(NamedTuple):
     d: np.ndarray
     grad: np.ndarray
     h: np.ndarray
-    in_map: np.ndarray | None = None
+
+
+class BatchFilterResult(FilterResult):
+    """A :class:`FilterResult` of N states (``SafetyFilter.filter``, ``filter_blocks``) with, beside
+    its fields, ``in_map`` (N, G) bool: the state lies in the gate's map grid, so that its row comes
+    from the stored distances (False outside the grid, where the row is the map's outside-the-box
+    bound, and for a gate not in view). Not a field: the fields stay those of ``step``'s result.
+    """
+
+    # no __slots__: each instance carries its in_map
+
+    @classmethod
+    def of(cls, result: FilterResult, in_map: np.ndarray) -> BatchFilterResult:
+        """``result``'s fields with ``in_map`` (N, G) bool."""
+        out = cls(*result)
+        out.in_map = in_map
+        return out
 
 
 class SafetyFilter:
@@ -350,12 +366,13 @@ class SafetyFilter:
             d=np.empty((N, G)),
             grad=np.empty((N, G, 3)),
             h=np.empty((N, G)),
-            in_map=np.empty((N, G), bool),
         )
+        in_map = np.empty((N, G), bool)
         for b, part in blocks:
             for whole, piece in zip(out, part, strict=True):
                 whole[b] = piece
-        return out
+            in_map[b] = part.in_map
+        return BatchFilterResult.of(out, in_map)
 
     def filter_blocks(self, position_world, u_nominal_world, gate_poses: Sequence[GatePose], active=None):
         """:meth:`filter` block by block: yields ``(slice of states, FilterResult of them)``
@@ -442,7 +459,7 @@ class SafetyFilter:
         margin[incoll] = -np.inf
         R = cfg.radius_m
         h = np.where(coll, -np.inf, d * d - R * R)
-        return FilterResult(
+        result = FilterResult(
             u=u,
             modified=status != FilterStatus.UNMODIFIED,
             feasible=(status == FilterStatus.UNMODIFIED) | (status == FilterStatus.MODIFIED),
@@ -451,8 +468,8 @@ class SafetyFilter:
             d=d,
             grad=grad,
             h=h,
-            in_map=inmap,
         )
+        return BatchFilterResult.of(result, inmap)
 
     def step(self, position_world, u_nominal_world, gate_poses: Sequence[GatePose]) -> FilterResult:
         """One state, for a control loop: :meth:`filter` of that state, in a few microseconds.
@@ -472,7 +489,7 @@ class SafetyFilter:
         FilterResult
             The fields of :meth:`filter` without the N axis: u (3,), modified, feasible,
             status (numpy scalars: bool, bool, int8), margin (float64), d (G,), grad (G, 3),
-            h (G,); in_map is None.
+            h (G,).
 
         Notes
         -----

@@ -46,8 +46,8 @@ class FilteredSteps:
     """The filter over a whole aligned log (k steps), as the replay keeps it.
 
     ``result`` is a FilterResult with the per-step fields (``u`` (k, 3), ``modified``,
-    ``feasible``, ``status``, ``margin``); its ``d``, ``grad``, ``h`` and ``in_map`` are None:
-    per gate and step they would be most of the replay's memory. ``correction_mps`` (k,) is
+    ``feasible``, ``status``, ``margin``); its ``d``, ``grad`` and ``h`` are None: per gate
+    and step they would be most of the replay's memory. ``correction_mps`` (k,) is
     |u* - u~|; ``d_min`` and ``h_min`` (k,) are, per step, the smallest distance (clipped at 0)
     and the smallest finite h over the gates in view (NaN: none; h is -inf in collision,
     those steps are counted by their status instead); ``gates`` one GateStats per gate.
@@ -74,7 +74,7 @@ def filter_aligned(filt, al: Aligned) -> FilteredSteps:
     """The SafetyFilter ``filt`` over the aligned log ``al``, block by block, reduced to what the replay reports.
 
     A step is *checked* when at least one gate is in view (a fresh estimate, or a fixed gate)
-    and the drone lies inside that gate's map grid (``FilterResult.in_map``): its row then
+    and the drone lies inside that gate's map grid (``BatchFilterResult.in_map``): its row then
     comes from the map's stored distances. A gate in view with the drone outside its grid
     still gives a row, from the map's outside-the-box lower bound (distance to the box plus
     the smallest distance on its boundary, see :mod:`sbc_cli.maps.sample`); it is sound, but
@@ -113,7 +113,7 @@ def filter_aligned(filt, al: Aligned) -> FilteredSteps:
             binding[b] = np.where(seen, ids[np.argmin(slack, axis=1)], -1)
     d_min[np.isinf(d_min)] = np.nan
     h_min[np.isinf(h_min)] = np.nan
-    r = FilterResult(u, modified, feasible, status, margin, d=None, grad=None, h=None, in_map=None)
+    r = FilterResult(u=u, modified=modified, feasible=feasible, status=status, margin=margin, d=None, grad=None, h=None)
     gates = tuple(GateStats(int(n), int(m), float(c), int(s)) for n, m, c, s in zip(in_view, bound, closest, in_map))
     return FilteredSteps(r, corr, d_min, h_min, gates, binding, viewed, checked)
 
