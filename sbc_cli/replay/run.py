@@ -232,10 +232,10 @@ def replay_log(
     )
     with opened as copied:
         al = align(flight, max_age_s)
+        reasons = flight.skipped_reasons  # the skipped messages by reason, for the report
         t_s = (al.time_ns - flight.start_time_ns) / 1e9
         truth = truth_clearance(flight, body) if body is not None else {}
         cmd_frame, like, skipped, problems = flight.cmd_frame, flight.command_channel, flight.skipped, flight.warnings
-        reasons = flight.skipped_reasons
         # past alignment the per-message arrays are not needed: the filter reuses their memory
         del flight
         filt = SafetyFilter(dmap, config)
