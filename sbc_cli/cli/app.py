@@ -25,7 +25,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from .. import interrupts
-from ..errors import InputError, SbcError
+from ..errors import InputError, SbcError, UncheckedError
 from . import guards, render
 from .flags import error_text, message_with_flags
 from .options import (
@@ -501,7 +501,23 @@ def query_cmd(
 # ----------------------------------------------------------------------------- replay
 
 
+def _reports_before_unchecked(fn):
+    """``sbc replay`` of several logs some of which checked nothing: their reports first, then the error line."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except UncheckedError as exc:
+            if exc.reports:
+                render.show_replay(exc.reports, console, kwargs.get("as_json", False))
+            raise
+
+    return wrapper
+
+
 @command("replay")
+@_reports_before_unchecked
 def replay_cmd(
     logs: Annotated[
         list[Path], typer.Argument(help="Flight log(s): .mcap, .db3, a rosbag2 folder or its metadata.yaml.")
@@ -594,8 +610,22 @@ def replay_cmd(
     noise_ball_mps: NoiseBallMps = NOISE_BALL_MPS,
     force: Annotated[bool, typer.Option("--force", help="Overwrite outputs.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the report(s) as JSON.")] = False,
+    # no false all-clear (issue 13, item 0)
+    allow_unchecked: Annotated[
+        bool,
+        typer.Option(
+            "--allow-unchecked",
+            help="Exit 0 even if no command was checked against a gate (the report still says so). Without it "
+            "such a replay fails with exit code 3 (with several logs: after every log, if any was unchecked).",
+        ),
+    ] = False,
 ):
-    """Replay logged flights through the safety filter: where it steps in, by how much, and how close each gate came."""
+    """Replay logged flights through the safety filter: where it steps in, by how much, and how close each gate came.
+
+    A command is checked when at least one gate is in view (a fresh estimate) with the drone inside that gate's
+    map grid; the summary counts the others by reason (stale pose, no gate estimate, no fresh estimate, outside
+    every map) and the skipped messages by topic and reason. A replay that checked no command is an error.
+    """
     from ..logs import LogTopics
     from ..replay import parse_body, replay_many
 
@@ -629,6 +659,7 @@ def replay_cmd(
         task = bar.add_task("replay", total=None)
         reports = replay_many(
             logs, map_path, out=out, report_path=report, plot_path=plot, out_dir=out_dir, topics=topics,
+            allow_unchecked=allow_unchecked,
             config=config, max_age_s=max_age_s, body=shape, closed_loop=closed_loop,
             force=force, cmd_frame=cmd_frame, jobs=jobs, dask_address=dask,
             progress=_progress(bar, task), track=track_path,

@@ -110,6 +110,8 @@ PARAMETER_FLAGS: dict[str, dict[str, str]] = {
         "jobs": "--jobs",
         "dask_address": "--dask",
         "force": "--force",
+        # no false all-clear (issue 13, item 0)
+        "allow_unchecked": "--allow-unchecked",
         **_FILTER,
         # track files and several maps (s5-track)
         "track": "--track",

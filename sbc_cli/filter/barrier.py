@@ -34,6 +34,7 @@ __all__ = [
     "FilterStatus",
     "FilterConfig",
     "FilterResult",
+    "BatchFilterResult",
     "SafetyFilter",
     "sbc_rows",
     "noise_constant",
@@ -233,6 +234,9 @@ class FilterResult(NamedTuple):
         Unit gradient of d per gate, world frame.
     h : ndarray (N, G)
         d^2 - R^2, m^2 (-inf in collision, NaN for a gate not in view).
+
+    The results of :meth:`SafetyFilter.filter` and ``filter_blocks`` are a
+    :class:`BatchFilterResult`: the same fields, and ``in_map`` beside them.
     """
 
     u: np.ndarray
@@ -243,6 +247,23 @@ class FilterResult(NamedTuple):
     d: np.ndarray
     grad: np.ndarray
     h: np.ndarray
+
+
+class BatchFilterResult(FilterResult):
+    """A :class:`FilterResult` of N states (``SafetyFilter.filter``, ``filter_blocks``) with, beside
+    its fields, ``in_map`` (N, G) bool: the state lies in the gate's map grid, so that its row comes
+    from the stored distances (False outside the grid, where the row is the map's outside-the-box
+    bound, and for a gate not in view). Not a field: the fields stay those of ``step``'s result.
+    """
+
+    # no __slots__: each instance carries its in_map
+
+    @classmethod
+    def of(cls, result: FilterResult, in_map: np.ndarray) -> BatchFilterResult:
+        """``result``'s fields with ``in_map`` (N, G) bool."""
+        out = cls(*result)
+        out.in_map = in_map
+        return out
 
 
 class SafetyFilter:
@@ -417,10 +438,12 @@ class SafetyFilter:
             grad=np.empty((N, G, 3)),
             h=np.empty((N, G)),
         )
+        in_map = np.empty((N, G), bool)
         for b, part in blocks:
             for whole, piece in zip(out, part, strict=True):
                 whole[b] = piece
-        return out
+            in_map[b] = part.in_map
+        return BatchFilterResult.of(out, in_map)
 
     def filter_blocks(self, position_world, u_nominal_world, gate_poses: Sequence[GatePose], active=None, maps=None):
         """:meth:`filter` block by block: yields ``(slice of states, FilterResult of them)``
@@ -508,7 +531,7 @@ class SafetyFilter:
         margin[incoll] = -np.inf
         R = cfg.radius_m
         h = np.where(coll, -np.inf, d * d - R * R)
-        return FilterResult(
+        result = FilterResult(
             u=u,
             modified=status != FilterStatus.UNMODIFIED,
             feasible=(status == FilterStatus.UNMODIFIED) | (status == FilterStatus.MODIFIED),
@@ -518,6 +541,7 @@ class SafetyFilter:
             grad=grad,
             h=h,
         )
+        return BatchFilterResult.of(result, inmap)
 
     def step(self, position_world, u_nominal_world, gate_poses: Sequence[GatePose], maps=None) -> FilterResult:
         """One state, for a control loop: :meth:`filter` of that state, in a few microseconds.

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -80,6 +81,28 @@ MAX_MULTI_ROW_BYTES = 1 << 20
 _SAME_TIME_ROLES = ("gate", "truth")
 _MALFORMED = (ValueError, KeyError, TypeError, AttributeError, OverflowError)
 _QUATERNION = {"pose": slice(3, 7), "gate": slice(4, 8), "truth": slice(4, 8)}  # the (x, y, z, w) of a row
+
+#: why a message is skipped, as ``FlightLog.skipped_reasons`` counts it
+SKIP_REASONS = ("malformed", "non-finite", "zero quaternion", "unknown frame", "bad gate id")
+_FRAME_PROBLEM = re.compile(r"frame(_id)? '[^']*' is (not|neither)\b|unknown frame")
+
+
+def skip_reason(why: str) -> str:
+    """The :data:`SKIP_REASONS` entry of a skipped message's explanation ``why``.
+
+    A frame the role does not read (``frame_id 'x' is not ...``, ``command frame 'x' is
+    neither ...``, ``unknown frame``) is ``"unknown frame"``; any other decode or field problem
+    (a missing ``frame_id`` field included) is ``"malformed"``.
+    """
+    if why.startswith("non-finite"):
+        return "non-finite"
+    if why.startswith(("zero quaternion", "zero-length quaternion")):
+        return "zero quaternion"
+    if why.startswith("gate id "):
+        return "bad gate id"
+    if _FRAME_PROBLEM.search(why):
+        return "unknown frame"
+    return "malformed"
 
 
 def _unusable(role: str, rows: np.ndarray) -> dict[int, str]:
@@ -199,6 +222,7 @@ class _LogReader:
             self.roles["truth"] = topics.truth
         self.role_of = {topic: role for role, topic in self.roles.items() if role != "gate"}
         self.skipped: dict[str, int] = {}
+        self.skipped_reasons: dict[str, dict[str, int]] = {}  # topic -> reason -> count
         self.reasons: dict[str, str] = {}  # topic -> why its first message was skipped
         self.first_skipped: dict[str, tuple[int, int]] = {}  # topic -> (index on the topic, log time)
         self.topic_problems: dict[str, str] = {}  # topic -> a problem of the topic (TopicProblem)
@@ -355,6 +379,9 @@ class _LogReader:
         if topic not in self.reasons:
             self.reasons[topic] = why
             self.first_skipped[topic] = (index, time_ns)
+        counts = self.skipped_reasons.setdefault(topic, {})
+        reason = skip_reason(why)
+        counts[reason] = counts.get(reason, 0) + 1
 
     def _take(self, route: _Route, data: bytes, log_time: int) -> tuple:
         """(rows, frame, None, time) of one message, or (None, None, why it is skipped, None).
@@ -670,6 +697,7 @@ class _LogReader:
             command_channel=command_info,
             message_counts=counts,
             skipped=dict(sorted(self.skipped.items())),
+            skipped_reasons={t: dict(sorted(c.items())) for t, c in sorted(self.skipped_reasons.items())},
             metadata=metadata,
             warnings=tuple(problems),
             cmd_frame_id=self.cmd_frame_id or "",

@@ -118,7 +118,11 @@ class FlightLog:
     channels : tuple of ChannelInfo, every channel in the file
     command_channel : ChannelInfo, the channel the commands came from
     message_counts : dict, topic -> messages read
-    skipped : dict, topic -> messages skipped (non-finite values or undecodable)
+    skipped : dict, topic -> messages skipped (non-finite values, zero quaternions, unknown
+        frames or undecodable)
+    skipped_reasons : dict, topic -> {reason: messages skipped}, reasons from
+        ``reader.SKIP_REASONS`` (``"malformed"``, ``"non-finite"``, ``"zero quaternion"``,
+        ``"unknown frame"``); the counts of a topic add up to ``skipped[topic]``
     metadata : dict, MCAP metadata records, name -> {key: value}
     warnings : tuple of str, what was not read and why
     fixed_gate_id : (f,) int64, gates whose pose holds for the whole log (a track file, static
@@ -155,6 +159,7 @@ class FlightLog:
     command_channel: ChannelInfo
     message_counts: dict[str, int] = field(default_factory=dict)
     skipped: dict[str, int] = field(default_factory=dict)
+    skipped_reasons: dict[str, dict[str, int]] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
     fixed_gate_id: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
