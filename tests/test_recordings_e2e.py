@@ -48,7 +48,7 @@ def true_positions():
     return np.stack([x, np.full(N, 0.9), np.full(N, 1.5)], axis=1)
 
 
-def write_bag(folder, *, gate_topic_frame=None, storage="mcap"):
+def write_bag(folder, *, gate_topic_frame=None, storage="mcap", world="world"):
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -80,8 +80,8 @@ def write_bag(folder, *, gate_topic_frame=None, storage="mcap"):
             c_gate = w.add_connection("/gates/gate_0/pose", "geometry_msgs/msg/PoseStamped", typestore=ts)
         static = T["tf2_msgs/msg/TFMessage"](
             transforms=[
-                tfs(T0_NS, "world", "odom", ODOM_W, _qz(ODOM_YAW)),
-                tfs(T0_NS, "world", "gate_0", GATE_W, _qz(0.0)),
+                tfs(T0_NS, world, "odom", ODOM_W, _qz(ODOM_YAW)),
+                tfs(T0_NS, world, "gate_0", GATE_W, _qz(0.0)),
             ]
         )
         w.write(c_static, T0_NS + 1, ts.serialize_cdr(static, "tf2_msgs/msg/TFMessage"))  # after the first pose
@@ -196,3 +196,20 @@ def test_gate_poses_in_an_unknown_frame_are_no_all_clear(tmp_path, gate_map):
     r, out, rep = _replay(tmp_path, bag, gate_map, "--pose-frame", "base_link", "--gate-topic", "/gates/*/pose")
     assert r.exit_code != 0, r.output
     assert not out.exists()
+
+
+def test_a_tree_rooted_in_map_gives_the_arrows_in_map(tmp_path, gate_map):
+    # no "world" frame: the tree's root "map" is the world (announced), and the outputs say so
+    from mcap.reader import make_reader
+
+    bag = write_bag(tmp_path / "rosbag2_flight", world="map")
+    r, out, rep = _replay(tmp_path, bag, gate_map, "--pose-frame", "base_link", "--gate-frames", "gate_*")
+    assert r.exit_code == 0, r.output
+    _check_distances(out, json.loads(rep.read_text()))
+    with open(out, "rb") as f:
+        frames = {
+            e["frame_id"]
+            for _, _, m in make_reader(f).iter_messages(topics=["/sbc/arrows"])
+            for e in json.loads(m.data)["entities"]
+        }
+    assert frames == {"map"}

@@ -117,7 +117,7 @@ def apply_tf(
         world, notice = tree.world_frame(topics.world_frame)
         if notice:
             warnings.warn(f"{path}: {notice}", LogWarning, stacklevel=3)
-    changes: dict = {}
+    changes: dict = {} if world is None else {"world_frame": world}
 
     # the drone pose
     if topics.pose_frame:

@@ -134,6 +134,8 @@ class FlightLog:
     fixed_gate_yaw_bound_deg : (f,) float64 (NaN: unknown)
     gate_map : dict, gate id -> the name of its object's map (``""`` or absent: the default map)
     cmd_frame_id : str, the input command's ``header.frame_id`` (``""`` if unstamped)
+    world_frame : str, the name of the world frame (``"world"``, or the TF tree's world frame,
+        e.g. ``"map"``): world-frame outputs (the replay's arrows) are expressed in it
     cmd_type : str, the input command's type (``"geometry_msgs/msg/Twist"``, ``"sbc.VelocityCommand"``, ...)
     """
 
@@ -169,6 +171,7 @@ class FlightLog:
     fixed_gate_yaw_bound_deg: np.ndarray = field(default_factory=lambda: np.zeros(0))
     gate_map: dict[int, str] = field(default_factory=dict)
     cmd_frame_id: str = ""
+    world_frame: str = "world"
     cmd_type: str = ""
 
     @property

@@ -79,6 +79,7 @@ def write_results(
     *,
     frame_id: str | None = None,
     gate_id: np.ndarray | None = None,
+    world_frame: str = "world",
 ) -> None:
     """Safe commands, diagnostics and arrows into the open LogWriter ``w``, topic by topic in blocks of steps.
 
@@ -88,7 +89,8 @@ def write_results(
     (``FilteredSteps.binding_gate_id``; -1: no gate in view; None: -1 throughout). The safe command
     is written in ``cmd_frame`` with the message type of the input command channel ``like`` and its
     ``frame_id`` (see :func:`safe_command_like`); in the body frame it is rotated back with the drone
-    orientation the step was filtered with.
+    orientation the step was filtered with. The arrows are in ``world_frame`` (a TF tree's world,
+    e.g. ``map``).
     """
     from ..filter.barrier import FilterStatus
 
@@ -115,4 +117,4 @@ def write_results(
             gate_id=-1 if gate_id is None else gate_id[b],
         )
     for b in blocks:
-        w.write_scene_arrows_batch(al.time_ns[b], al.position_m[b], al.u_nominal_world[b], r.u[b])
+        w.write_scene_arrows_batch(al.time_ns[b], al.position_m[b], al.u_nominal_world[b], r.u[b], frame_id=world_frame)

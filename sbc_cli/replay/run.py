@@ -294,6 +294,7 @@ def replay_log(
         truth = truth_clearance(flight, body) if body is not None else {}
         cmd_frame, skipped, problems = flight.cmd_frame, flight.skipped, flight.warnings
         like, frame_id = safe_command_like(flight)
+        world_frame = flight.world_frame
         # past alignment the per-message arrays are not needed: the filter reuses their memory
         del flight
         filt = SafetyFilter(dmap, config)
@@ -316,7 +317,7 @@ def replay_log(
                 progress(0, k)
             write_results(
                 copied(), cmd_frame, like, al, filtered.result, filtered.d_min, filtered.h_min,
-                frame_id=frame_id, gate_id=filtered.binding_gate_id,
+                frame_id=frame_id, gate_id=filtered.binding_gate_id, world_frame=world_frame,
             )  # fmt: skip
             if progress is not None:
                 progress(k, k)
