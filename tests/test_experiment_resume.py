@@ -30,6 +30,14 @@ def _stop_after(n: int):
     return factory
 
 
+def _results(folder) -> dict:
+    """results.json without the trials' wall times (not results: they differ between runs)."""
+    results = json.loads((folder / "results.json").read_text())
+    for trial in results["trials"]:
+        trial.pop("wall_s", None)
+    return results
+
+
 def _files(folder):
     return sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file())
 
@@ -54,7 +62,7 @@ def test_a_stopped_run_keeps_whole_trials_and_resume_gives_the_fresh_results(fre
         run_experiment(CFG, out)
     summary = run_experiment(CFG, out, resume=True)
     assert summary.pop("resumed") == {"kept": 2, "flown": 2}
-    assert json.loads((out / "results.json").read_text()) == json.loads((fresh / "results.json").read_text())
+    assert _results(out) == _results(fresh)
     for spec in specs:
         name = f"logs/{spec.name}.mcap"
         assert (out / name).read_bytes() == (fresh / name).read_bytes(), name
@@ -78,5 +86,5 @@ def test_resume_flies_again_what_does_not_verify(fresh, tmp_path):
     assert sorted(kept_trials(out, specs)) == [3]
     summary = run_experiment(CFG, out, resume=True)
     assert summary.pop("resumed") == {"kept": 1, "flown": 3}
-    assert json.loads((out / "results.json").read_text()) == json.loads((fresh / "results.json").read_text())
+    assert _results(out) == _results(fresh)
     assert _files(out) == _files(fresh)
