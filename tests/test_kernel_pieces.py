@@ -11,6 +11,8 @@ import signal
 import numpy as np
 import pytest
 import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sbc_cli import interrupts
 from sbc_cli.gate import square_gate
@@ -129,3 +131,18 @@ def test_map_sampling_stops_within_one_piece(monkeypatch):
     with pytest.raises(interrupts.Interrupted):
         dmap.sample(points)
     assert calls == [64]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.sampled_from([0.0, 0.5, 1.0, 1.5, 2.0, 1e-300, 3.7e3]), max_size=80), st.integers(0, 3))
+def test_stable_sort_is_numpys_stable_argsort(keys, tail):
+    """The cells' hand-written sort orders like ``np.argsort(kind="mergesort")``, ties in input order."""
+    key = np.array(keys + [9.0] * tail)  # entries past n stay where they are
+    val = np.arange(len(key), dtype=np.int64) * 7
+    n = len(keys)
+    order = np.argsort(key[:n], kind="mergesort")
+    want_key, want_val = key[:n][order], val[:n][order]
+    K._stable_sort(key, val, n)
+    np.testing.assert_array_equal(key[:n], want_key)
+    np.testing.assert_array_equal(val[:n], want_val)
+    assert (key[n:] == 9.0).all() and (val[n:] == 7 * np.arange(n, n + tail)).all()

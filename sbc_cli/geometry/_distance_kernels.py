@@ -3,6 +3,10 @@
 Triangles are packed one per row of a ``(T, 16)`` float64 array in their own 2-D frame:
 ``a (3) | n (3) | e1 (3) | e2 (3) | bx | cx | cy | face index``, with the triangle's
 vertices at ``(0, 0)``, ``(bx, 0)``, ``(cx, cy)``, ``cy > 0``, in the ``(e1, e2)`` plane.
+
+The distance kernels are plain loops compiled without the GIL, shared among threads by
+:func:`centre_distances` and :func:`cell_distances` (numba's ``parallel=True`` and its generic
+sort were most of a first run's compile: issue 14, docs/benchmarks.md "First run").
 """
 
 from __future__ import annotations
@@ -16,6 +20,37 @@ from ..jit import njit
 
 # Relative slack on the culling test, so that roundoff never drops a true winner.
 CULL_EPS = 1e-9
+
+# Below this many point-triangle evaluations a call runs in the calling thread alone.
+_THREADED_MIN_PAIRS = 1 << 14
+
+
+def _threads() -> int:
+    """Threads for one kernel call: numba's own count (``NUMBA_NUM_THREADS``, else the CPU count)."""
+    import numba
+
+    return max(1, int(numba.config.NUMBA_NUM_THREADS))
+
+
+def _chunks(pairs: int) -> int:
+    """Pieces a call of ``pairs`` evaluations is cut into: a few per thread, so that they balance."""
+    n = _threads()
+    return 1 if n == 1 or pairs < _THREADED_MIN_PAIRS else 4 * n
+
+
+def _run_threaded(run, cuts) -> None:
+    """``run(cuts[i], cuts[i + 1])`` for every i, on a pool of :func:`_threads` threads; all done on return."""
+    spans = [(int(a), int(b)) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+    if len(spans) <= 1:
+        for a, b in spans:
+            run(a, b)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    # a pool per call: no thread outlives the call (a forked child must find one thread)
+    with ThreadPoolExecutor(max_workers=min(_threads(), len(spans)), thread_name_prefix="sbc-distance") as pool:
+        for fut in [pool.submit(run, a, b) for a, b in spans]:
+            fut.result()
 
 
 @njit(cache=True, inline="always")
@@ -60,18 +95,73 @@ def closest(px, py, pz, tri):
     return h * h + e2, cx - l2 * cx, cy - l2 * cy, region
 
 
-@njit(cache=True, parallel=True)
-def centre_distances(centres, tris):
-    """Distances from cell centres (c, 3) to every triangle, shape (c, T)."""
-    nc, nt = centres.shape[0], tris.shape[0]
-    out = np.empty((nc, nt))
-    for i in prange(nc):
-        for k in range(nt):
+# Runs of this length are sorted by insertion, then merged (see _stable_sort).
+_RUN = 16
+
+
+@njit(cache=True, inline="always")
+def _stable_sort(key, val, n):
+    """Sort ``key[:n]`` ascending in place, ``val[:n]`` along, keeping the order of equal keys (no NaN keys).
+
+    The order ``np.argsort(kind="mergesort")`` gives, written out: numba's generic sort took
+    seconds of compile on every first run, for the few candidates a cell has. Runs of
+    :data:`_RUN` by insertion (the candidates come nearly sorted, in coarse order), then
+    bottom-up merges that take the left run's element on ties.
+    """
+    for r0 in range(0, n, _RUN):
+        r1 = min(r0 + _RUN, n)
+        for i in range(r0 + 1, r1):
+            k = key[i]
+            v = val[i]
+            j = i - 1
+            while j >= r0 and key[j] > k:
+                key[j + 1] = key[j]
+                val[j + 1] = val[j]
+                j -= 1
+            key[j + 1] = k
+            val[j + 1] = v
+    if n <= _RUN:
+        return
+    bk = np.empty(n)
+    bv = np.empty(n, dtype=np.int64)
+    width = _RUN
+    while width < n:
+        for a in range(0, n, 2 * width):
+            m = min(a + width, n)
+            b = min(a + 2 * width, n)
+            i = a
+            j = m
+            for o in range(a, b):
+                if j >= b or (i < m and not key[j] < key[i]):
+                    bk[o] = key[i]
+                    bv[o] = val[i]
+                    i += 1
+                else:
+                    bk[o] = key[j]
+                    bv[o] = val[j]
+                    j += 1
+        for o in range(n):
+            key[o] = bk[o]
+            val[o] = bv[o]
+        width *= 2
+
+
+@njit(cache=True, nogil=True)
+def _centre_rows(centres, tris, out):
+    """Distances from cell centres (c, 3) to every triangle, into ``out`` (c, T)."""
+    for i in range(centres.shape[0]):
+        for k in range(tris.shape[0]):
             out[i, k] = math.sqrt(closest(centres[i, 0], centres[i, 1], centres[i, 2], tris[k])[0])
+
+
+def centre_distances(centres, tris):
+    """Distances from cell centres (c, 3) to every triangle, shape (c, T) (rows shared among threads)."""
+    out = np.empty((centres.shape[0], tris.shape[0]))
+    cuts = np.linspace(0, centres.shape[0], _chunks(centres.shape[0] * tris.shape[0]) + 1).astype(np.int64)
+    _run_threaded(lambda a, b: _centre_rows(centres[a:b], tris, out[a:b]), cuts)
     return out
 
 
-@njit(cache=True, parallel=True)
 def cell_distances(
     ps,
     fstart,
@@ -106,7 +196,47 @@ def cell_distances(
     feature normal on the surface. Point ``i`` is written at ``out_index[i]`` of the
     outputs (skipped where it is negative: padding).
     """
-    for f in prange(fstart.shape[0]):
+    # the cells are independent: contiguous runs of them, balanced by their cost (points + 1)
+    # x candidates, go to threads (compiled without the GIL); a plain loop compiles in a
+    # fraction of the time numba's parallel loop takes, on every first run
+    nf = fstart.shape[0]
+    if nf == 0:
+        return
+    cost = np.cumsum((fcount + 1) * np.maximum(cptr[fcoarse + 1] - cptr[fcoarse], 1))
+    nchunk = _chunks(int(cost[-1]))
+    cuts = np.r_[0, np.searchsorted(cost, cost[-1] * np.arange(1, nchunk) / nchunk), nf].astype(np.int64)
+    args = (ps, fstart, fcount, fcentre, fradius, fcoarse, ccentre, cptr, cidx, cdist, tris, closed, faces)
+    normals = (face_normals, vertex_normals, edge_normals, face_edges, out_index, out_d, out_g)
+    _run_threaded(lambda lo, hi: _cell_range(lo, hi, *args, *normals), cuts)
+
+
+@njit(cache=True, nogil=True)
+def _cell_range(
+    lo,
+    hi,
+    ps,
+    fstart,
+    fcount,
+    fcentre,
+    fradius,
+    fcoarse,
+    ccentre,
+    cptr,
+    cidx,
+    cdist,
+    tris,
+    closed,
+    faces,
+    face_normals,
+    vertex_normals,
+    edge_normals,
+    face_edges,
+    out_index,
+    out_d,
+    out_g,
+):
+    """Fine cells ``lo .. hi - 1`` of :func:`cell_distances`: each one's survivors, then its points."""
+    for f in range(lo, hi):
         c = fcoarse[f]
         k0, k1 = cptr[c], cptr[c + 1]
         m = k1 - k0
@@ -132,13 +262,17 @@ def cell_distances(
             if d < dmin:
                 dmin = d
         limit = (dmin + 2.0 * fradius[f]) * (1.0 + CULL_EPS) + CULL_EPS
-        # survivors sorted by centre distance, so that each point can stop early
-        # (a stable sort keeps equal distances in triangle order)
-        keep = np.flatnonzero(dc[:nd] <= limit)
-        order = keep[np.argsort(dc[keep], kind="mergesort")]
-        surv = kk[order]
-        sdc = dc[order]
-        ns = len(surv)
+        # survivors in place, in candidate order, then sorted by centre distance so that each
+        # point can stop early (stable: equal distances keep the candidates' order)
+        ns = 0
+        for j in range(nd):
+            if dc[j] <= limit:
+                dc[ns] = dc[j]
+                kk[ns] = kk[j]
+                ns += 1
+        _stable_sort(dc, kk, ns)
+        surv = kk
+        sdc = dc
         cx0, cy0, cz0 = fcentre[f, 0], fcentre[f, 1], fcentre[f, 2]
         for i in range(fstart[f], fstart[f] + fcount[f]):
             px, py, pz = ps[i, 0], ps[i, 1], ps[i, 2]
