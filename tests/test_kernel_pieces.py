@@ -7,6 +7,8 @@ results do not depend on how the work is cut.
 from __future__ import annotations
 
 import signal
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -146,3 +148,32 @@ def test_stable_sort_is_numpys_stable_argsort(keys, tail):
     np.testing.assert_array_equal(key[:n], want_key)
     np.testing.assert_array_equal(val[:n], want_val)
     assert (key[n:] == 9.0).all() and (val[n:] == 7 * np.arange(n, n + tail)).all()
+
+
+@pytest.mark.parametrize("closed", [True, False])
+def test_the_map_does_not_depend_on_the_thread_count(monkeypatch, closed):
+    obstacle = _sphere(closed)
+    grid = grid_from_bounds([-1.5, 1.5, -1.5, 1.5, -1.5, 1.5], 0.1)
+    monkeypatch.setattr(K, "_threads", lambda: 1)
+    d1, g1 = esdf_on_grid(obstacle, grid)
+    for n in (2, 5):
+        monkeypatch.setattr(K, "_threads", lambda n=n: n)
+        dn, gn = esdf_on_grid(obstacle, grid)
+        np.testing.assert_array_equal(dn, d1)
+        np.testing.assert_array_equal(gn, g1)
+
+
+def test_an_interrupt_drops_the_spans_not_started_and_leaves_no_thread(monkeypatch):
+    monkeypatch.setattr(K, "_threads", lambda: 2)
+    started = []
+
+    def run(a, b):
+        started.append(a)
+        time.sleep(0.05)
+        if a == 0:
+            raise interrupts.Interrupted(signal.SIGINT)
+
+    with pytest.raises(interrupts.Interrupted):
+        K._run_threaded(run, np.arange(41))
+    assert 2 <= len(started) < 10
+    assert not [t for t in threading.enumerate() if t.name.startswith("sbc-distance")]

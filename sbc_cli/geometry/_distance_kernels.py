@@ -47,10 +47,14 @@ def _run_threaded(run, cuts) -> None:
         return
     from concurrent.futures import ThreadPoolExecutor
 
-    # a pool per call: no thread outlives the call (a forked child must find one thread)
-    with ThreadPoolExecutor(max_workers=min(_threads(), len(spans)), thread_name_prefix="sbc-distance") as pool:
+    # a pool per call: no thread outlives the call (a forked child must find one thread); on an
+    # interrupt (raised here, in the main thread) the spans not started are dropped
+    pool = ThreadPoolExecutor(max_workers=min(_threads(), len(spans)), thread_name_prefix="sbc-distance")
+    try:
         for fut in [pool.submit(run, a, b) for a, b in spans]:
             fut.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 @njit(cache=True, inline="always")
