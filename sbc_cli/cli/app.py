@@ -436,6 +436,9 @@ def plot_field_cmd(
     noise_box_mps: NoiseBoxMps = NOISE_BOX_MPS,
     noise_ball_mps: NoiseBallMps = NOISE_BALL_MPS,
     dpi: Annotated[int, typer.Option("--dpi", help="Raster resolution.")] = 150,
+    cmap: Annotated[
+        str, typer.Option("--cmap", help="Matplotlib colour map of the distance (default: light greys).")
+    ] = "Greys_r",
     force: Annotated[bool, typer.Option("--force", help="Overwrite the output.")] = False,
 ):
     """Draw safe-action arrow fields over planes of a map, like the paper's Figs. 1 and 2."""
@@ -455,6 +458,7 @@ def plot_field_cmd(
     r = plot_field(
         map_path, out, plane=plane, at_m=at_m, step_m=step_m, velocity_mps=velocity, directions=directions,
         sphere=sphere, config=config, nominal_mps=nominal_mps, compare=compare, dpi=dpi, force=force,
+        cmap=cmap,
     )  # fmt: skip
     render.show_plot(r, console)
 

@@ -82,6 +82,7 @@ PARAMETER_FLAGS: dict[str, dict[str, str]] = {
         "nominal_mps": "--nominal",
         "compare": "--compare",
         "dpi": "--dpi",
+        "cmap": "--cmap",
         "force": "--force",
         **_FILTER,
     },

@@ -10,8 +10,10 @@ sphere with ``sphere``). A direction is *admissible* when it satisfies the SBC r
 * a black cross where no sampled direction is admissible;
 * nothing inside the obstacle.
 
-The background is the signed distance in the plane (trilinear), with the obstacle
-outline (``d = 0``) and the safety-radius contour (``d = R``).
+The background is the signed distance in the plane (trilinear; a light neutral colour map
+by default, ``cmap``), with the obstacle outline (``d = 0``) and the safety-radius contour
+(``d = R``). Arrows, crosses and contours carry a two-tone outline (dark, then light), so
+they keep their contrast on any colour map.
 """
 
 from __future__ import annotations
@@ -25,11 +27,23 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["PLANES", "FieldArrows", "plane_points", "safe_action_field", "plot_field", "FIG_SUFFIXES"]
+__all__ = [
+    "PLANES",
+    "FieldArrows",
+    "plane_points",
+    "safe_action_field",
+    "plot_field",
+    "FIG_SUFFIXES",
+    "DEFAULT_CMAP",
+    "check_cmap",
+]
 
 #: plane name -> (in-plane axes, normal axis)
 PLANES = {"xy": ((0, 1), 2), "yz": ((1, 2), 0), "xz": ((0, 2), 1)}
 FIG_SUFFIXES = (".png", ".pdf", ".svg")
+#: neutral light greys: the green and red arrows stand out on every value
+DEFAULT_CMAP = "Greys_r"
+_SAFE, _NOMINAL = "#1a9641", "#d7191c"
 
 
 class FieldArrows(NamedTuple):
@@ -140,6 +154,35 @@ def safe_action_field(
     return FieldArrows(pts, pts[:, list(uv_axes)], arrow, cross, inside, nominal, frac)
 
 
+def check_cmap(cmap: str) -> str:
+    """``cmap`` if matplotlib knows that colour map, else InputError."""
+    import matplotlib
+
+    if not isinstance(cmap, str) or cmap not in matplotlib.colormaps:
+        raise InputError(
+            f"cmap must be a matplotlib colour map name (e.g. Greys_r, viridis), got {cmap!r}", parameter="cmap"
+        )
+    return cmap
+
+
+def _legend_handles(config, with_nominal: bool) -> list:
+    """Proxy artists naming what the panels draw."""
+    from matplotlib.lines import Line2D
+
+    safe = "filter output for u0" if with_nominal else "safest admissible action"
+    cross = "no |u| <= alpha satisfies the barrier" if with_nominal else "every sampled direction unsafe"
+    handles = [Line2D([], [], color=_SAFE, lw=2, label=safe)]
+    if with_nominal:
+        handles.append(Line2D([], [], color=_NOMINAL, lw=2, label="nominal u0"))
+    handles += [
+        Line2D([], [], color="black", marker="x", ls="none", label=cross),
+        Line2D([], [], color="black", lw=1.4, label="gate surface d = 0"),
+    ]
+    if config.radius_m > 0:
+        handles.append(Line2D([], [], color="black", lw=0.8, ls="--", label=f"d = R = {config.radius_m:g} m"))
+    return handles
+
+
 @dataclass(frozen=True)
 class PlotResult:
     path: Path
@@ -148,11 +191,21 @@ class PlotResult:
     crosses: int
 
 
+def _halo(width: float, dark: bool = True):
+    """Path effects: a thin dark then a light stroke under the artist (contrast on dark and light backgrounds)."""
+    from matplotlib import patheffects as pe
+
+    light = [pe.Stroke(linewidth=width, foreground="white")]
+    return ([pe.Stroke(linewidth=width + 0.8, foreground="black", alpha=0.7)] if dark else []) + light + [pe.Normal()]
+
+
 def _arrows(ax, uv, vectors, axes, scale, **style):
     """Quiver of the finite rows of ``vectors`` (P, 3), components ``axes``, at ``uv`` (P, 2), times ``scale``."""
     ok = np.isfinite(vectors[:, 0])
+    if not ok.any():  # nothing to draw (an all-obstacle or all-cross plane): no empty quiver
+        return None
     a, b = axes
-    ax.quiver(
+    return ax.quiver(
         uv[ok, 0],
         uv[ok, 1],
         vectors[ok, a] * scale,
@@ -160,11 +213,12 @@ def _arrows(ax, uv, vectors, axes, scale, **style):
         angles="xy",
         scale_units="xy",
         scale=1,
+        path_effects=_halo(0.8, dark=False),
         **style,
     )
 
 
-def _panel(ax, dmap, plane, at_m, field: FieldArrows, config, vmin, vmax, step_m, title: str):
+def _panel(ax, dmap, plane, at_m, field: FieldArrows, config, vmin, vmax, step_m, title: str, cmap: str):
     (a, b), normal = PLANES[plane]
     g = dmap.grid
     lo, hi = g.bounds_m[:, 0], g.bounds_m[:, 1]
@@ -174,17 +228,25 @@ def _panel(ax, dmap, plane, at_m, field: FieldArrows, config, vmin, vmax, step_m
     Q = np.zeros((len(ub), len(ua), 3))
     Q[..., a], Q[..., b], Q[..., normal] = ua[None, :], ub[:, None], at_m
     D = dmap.signed_estimate(Q)
-    im = ax.pcolormesh(ua, ub, D, cmap="viridis", vmin=vmin, vmax=vmax, shading="nearest", rasterized=True)
-    ax.contour(ua, ub, D, levels=[0.0], colors="white", linewidths=1.5)
-    if config.radius_m > 0:
-        ax.contour(ua, ub, D, levels=[config.radius_m], colors="white", linewidths=0.8, linestyles="--")
+    im = ax.pcolormesh(ua, ub, D, cmap=cmap, vmin=vmin, vmax=vmax, shading="nearest", rasterized=True)
+    # contours only where the level is crossed (an empty contour set warns)
+    if D.min() < 0.0 < D.max():
+        cs = ax.contour(ua, ub, D, levels=[0.0], colors="black", linewidths=1.4)
+        cs.set(path_effects=_halo(1.4))
+    if config.radius_m > 0 and D.min() < config.radius_m < D.max():
+        cs = ax.contour(ua, ub, D, levels=[config.radius_m], colors="black", linewidths=0.8, linestyles="--")
+        cs.set(path_effects=_halo(0.8))
     uv = field.uv
-    scale = 0.8 * step_m / max(np.nanmax(np.linalg.norm(field.arrow, axis=1), initial=0.0), 1e-9)
-    _arrows(ax, uv, field.arrow, (a, b), scale, color="#2ca02c", width=0.003)
-    if np.isfinite(field.nominal[:, 0]).any():
-        _arrows(ax, uv, field.nominal, (a, b), scale, color="#d62728", width=0.002, alpha=0.8)
+    longest = np.nanmax(np.linalg.norm(np.concatenate([field.arrow, field.nominal]), axis=1), initial=0.0)
+    scale = 0.8 * step_m / max(float(np.nan_to_num(longest)), 1e-9)
+    if np.isfinite(field.nominal[:, 0]).any():  # under the safe arrows: where they agree, the safe one shows
+        _arrows(ax, uv, field.nominal, (a, b), scale, color=_NOMINAL, width=0.004, zorder=3)
+    _arrows(ax, uv, field.arrow, (a, b), scale, color=_SAFE, width=0.005, zorder=4)
     if field.cross.any():
-        ax.scatter(uv[field.cross, 0], uv[field.cross, 1], marker="x", color="black", s=14, linewidths=0.9)
+        ax.scatter(
+            uv[field.cross, 0], uv[field.cross, 1], marker="x", color="black", s=14, linewidths=0.9,
+            path_effects=_halo(0.9), zorder=5,
+        )  # fmt: skip
     ax.set_aspect("equal")
     ax.set_xlim(lo[a], hi[a])
     ax.set_ylim(lo[b], hi[b])
@@ -208,8 +270,15 @@ def plot_field(
     compare=None,
     dpi: int = 150,
     force: bool = False,
+    cmap: str = DEFAULT_CMAP,
 ) -> PlotResult:
-    """Render the arrow field(s) of ``map_path`` (and ``compare`` beside it, same colour scale) to ``out``."""
+    """Render the arrow field(s) of ``map_path`` (and ``compare`` beside it, same colour scale) to ``out``.
+
+    One panel per plane (rows) and map (columns), every panel drawn; the title names the
+    filter parameters and, with ``nominal_mps``, the nominal command. ``cmap`` is a matplotlib
+    colour map name for the distance. The format follows the suffix of ``out`` (PNG, PDF, SVG;
+    the distance image is rasterised in the vector formats, arrows and contours stay vectors).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -225,6 +294,7 @@ def plot_field(
     if not (isinstance(dpi, int) and 10 <= dpi <= 1200):
         raise InputError(f"dpi must be between 10 and 1200, got {dpi}", parameter="dpi")
     config = config or FilterConfig()
+    cmap = check_cmap(cmap)
     planes = ["xy", "yz"] if plane == "both" else [plane]
     maps = [(Path(map_path), DistanceMap.load(map_path))]
     if compare is not None:
@@ -240,10 +310,11 @@ def plot_field(
     vmax = max(float(dm.distance.max()) for _, dm in maps)
     nr, nc = len(planes), len(maps)
     fig, axes = plt.subplots(nr, nc, figsize=(5.2 * nc + 1.0, 4.6 * nr), squeeze=False, constrained_layout=True)
-    params = (
-        f"gamma={config.gamma_per_s:g}/s, R={config.radius_m:g} m, |u|={velocity_mps:g} m/s, "
-        f"{directions} dirs{' (sphere)' if sphere else ''}"
-    )
+    params = f"gamma={config.gamma_per_s:g}/s, R={config.radius_m:g} m, "
+    if nominal_mps is not None:
+        params += f"alpha={config.alpha_mps:g} m/s, nominal u0=({', '.join(f'{v:g}' for v in nominal_mps)}) m/s"
+    else:
+        params += f"|u|={velocity_mps:g} m/s, {directions} dirs{' (sphere)' if sphere else ''}"
     im = None
     for j, (path, dm) in enumerate(maps):
         for i, pl in enumerate(planes):
@@ -258,9 +329,17 @@ def plot_field(
                 vmin,
                 vmax,
                 step_m,
-                f"{path.name}: {pl} plane at {normal}={at_m:g} m\n{params}",
+                f"{path.name}: {pl} plane at {normal}={at_m:g} m",
+                cmap,
             )
-    fig.colorbar(im, ax=axes, label="signed distance (m)", shrink=0.8)
+    fig.suptitle(params, fontsize=10)
+    fig.colorbar(im, ax=axes, label="signed distance d (m)", shrink=0.8)
+    fig.legend(
+        handles=_legend_handles(config, nominal_mps is not None),
+        loc="outside lower center",
+        ncols=2 if nc == 1 else 3,
+        fontsize=8,
+    )
     with atomic_path(out, force=force) as tmp:
         fig.savefig(tmp, format=out.suffix.lstrip(".").lower(), dpi=dpi)
     plt.close(fig)
