@@ -1,9 +1,12 @@
 """``sbc plot-field``: what the arrow field shows (arrows, crosses, nothing inside), its
 consistency with the filter's rows and QP, the compare mode's shared colour scale, the
-output formats and the refusal of bad options."""
+output formats and the refusal of bad options; every panel layout drawn (no blank panel), the
+nominal in the title. ``sbc replay --plot``: gate outlines at their true and estimated poses
+(silhouettes by hand), unsquashed equal-scale views, PNG / PDF / SVG."""
 
 from __future__ import annotations
 
+import math
 import struct
 
 import numpy as np
@@ -15,10 +18,12 @@ from sbc_cli.errors import InputError
 from sbc_cli.filter.barrier import FilterConfig, FilterStatus, SafetyFilter, sbc_rows
 from sbc_cli.filter.field import plot_field, safe_action_field
 from sbc_cli.filter.qp import solve_sbc_qp
-from sbc_cli.frames import GatePose
+from sbc_cli.frames import GatePose, quaternion_wxyz_from_yaw
 from sbc_cli.gate import GateSpec, square_gate_boxes
+from sbc_cli.logs import LogWriter
 from sbc_cli.maps.build import build_map
 from sbc_cli.maps.sample import DistanceMap
+from sbc_cli.replay.plot import GateShape, gate_shape_from_map, silhouette
 
 RES = 0.1
 # node-aligned box: with step_m = RES the field's positions are exactly the grid nodes
@@ -406,3 +411,226 @@ def test_cli_missing_map(tmp_path):
     err = res.stderr.strip()
     assert err.startswith("error:") and len(err.splitlines()) == 1 and "internal error" not in err
     assert not out.exists()
+
+
+# --------------------------------------------------------------------------- every layout, every format
+
+FORMAT_CHECKS = {
+    ".png": lambda b: b.startswith(PNG_MAGIC),
+    ".pdf": lambda b: b.startswith(b"%PDF-") and b.rstrip().endswith(b"%%EOF"),
+    ".svg": lambda b: b.lstrip().startswith(b"<?xml") and b"<svg" in b[:2000] and b.rstrip().endswith(b"</svg>"),
+}
+
+
+@pytest.fixture
+def saved_figures(monkeypatch):
+    """The matplotlib figures saved while the test runs (recorded before they are closed)."""
+    from matplotlib.figure import Figure
+
+    figures = []
+    original = Figure.savefig
+
+    def recording(self, *args, **kwargs):
+        figures.append(self)
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", recording)
+    return figures
+
+
+def drawn_artists(ax) -> int:
+    """What a panel draws: lines, collections (quiver, scatter, contours, meshes), patches, images, texts."""
+    return len(ax.lines) + len(ax.collections) + len(ax.patches) + len(ax.images) + len(ax.texts)
+
+
+def is_colorbar(ax) -> bool:
+    return ax.get_label() == "<colorbar>"
+
+
+@pytest.mark.parametrize("plane", ["xy", "yz", "xz", "both"])
+@pytest.mark.parametrize("compare", [False, True])
+@pytest.mark.parametrize("nominal", [None, "2,0,0"])
+def test_field_every_layout_has_no_blank_panel(plot_maps, tmp_path, saved_figures, plane, compare, nominal):
+    args = ["plot-field", str(plot_maps[0]), "-o", str(tmp_path / "f.png"), "--plane", plane, "--step-m", "0.4"]
+    args += ["--dpi", "30"] + (["--compare", str(plot_maps[1])] if compare else [])
+    args += ["--nominal", nominal] if nominal else []
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    (fig,) = saved_figures
+    panels = [ax for ax in fig.axes if not is_colorbar(ax)]
+    rows, cols = (2 if plane == "both" else 1), (2 if compare else 1)
+    assert len(panels) == rows * cols
+    assert f"{rows * cols} panels" in " ".join(res.output.split())
+    for ax in panels:
+        # the distance image, the gate outline, arrows (and crosses / the d = R contour where they occur)
+        assert len(ax.collections) >= 3 and drawn_artists(ax) >= 3, ax.get_title()
+        assert ax.get_title() and ax.get_xlabel().endswith("(m)") and ax.get_ylabel().endswith("(m)")
+        quivers = [c for c in ax.collections if type(c).__name__ == "Quiver"]
+        assert len(quivers) == (2 if nominal else 1)
+        assert all(len(q.get_offsets()) > 0 for q in quivers)
+        # every quiver and the crosses carry the contrast outline
+        assert all(q.get_path_effects() for q in quivers)
+    assert len([ax for ax in fig.axes if is_colorbar(ax)]) == 1
+    assert fig.legends, "the legend says what arrows and crosses mean"
+
+
+@pytest.mark.parametrize(
+    "nominal, expected", [("2,0,0", "nominal u0=(2, 0, 0) m/s"), ("0,-1.5,0.25", "(0, -1.5, 0.25)")]
+)
+def test_field_title_names_the_nominal(plot_maps, tmp_path, saved_figures, nominal, expected):
+    out = tmp_path / "n.svg"
+    args = ["plot-field", str(plot_maps[0]), "-o", str(out), "--plane", "xy", "--step-m", "0.5", "--nominal", nominal]
+    res = CliRunner().invoke(app, [*args, "--alpha-mps", "3"])
+    assert res.exit_code == 0, res.output
+    title = saved_figures[0]._suptitle.get_text()
+    assert expected in title and "alpha=3 m/s" in title and "|u|" not in title
+    assert FORMAT_CHECKS[".svg"](out.read_bytes())
+    # without a nominal, the title names the sampled speed and directions instead
+    plot_field(plot_maps[0], tmp_path / "s.png", plane="xy", step_m=0.5, dpi=30, velocity_mps=1.5, directions=8)
+    title = saved_figures[1]._suptitle.get_text()
+    assert "|u|=1.5 m/s" in title and "8 dirs" in title and "nominal" not in title
+
+
+@pytest.mark.parametrize("suffix", sorted(FORMAT_CHECKS))
+@pytest.mark.parametrize("cmap", ["Greys_r", "viridis", "magma"])
+def test_field_vector_and_raster_formats_on_any_colour_map(plot_maps, tmp_path, suffix, cmap):
+    out = tmp_path / f"f{suffix}"
+    args = ["plot-field", str(plot_maps[0]), "-o", str(out), "--step-m", "0.5", "--dpi", "30", "--cmap", cmap]
+    res = CliRunner().invoke(app, [*args, "--compare", str(plot_maps[1]), "--nominal", "1,0,0"])
+    assert res.exit_code == 0, res.output
+    data = out.read_bytes()
+    assert FORMAT_CHECKS[suffix](data)
+    if suffix == ".svg":  # arrows stay vectors: one path per arrow, not one bitmap
+        assert data.count(b"<path") > 100
+
+
+def test_field_refuses_unknown_colour_map(plot_maps, tmp_path):
+    out = tmp_path / "f.png"
+    res = CliRunner().invoke(app, ["plot-field", str(plot_maps[0]), "-o", str(out), "--cmap", "nope"])
+    assert res.exit_code != 0 and not out.exists()
+    err = res.stderr.strip()
+    assert err.startswith("error:") and "--cmap" in err and len(err.splitlines()) == 1
+
+
+# --------------------------------------------------------------------------- sbc replay --plot
+
+
+T0 = 1_700_000_000 * 10**9
+DT = 50_000_000
+GATE_TRUE = np.array([5.0, 0.0, 2.0])
+GATE_YAW = math.radians(30.0)
+GATE_EST = GATE_TRUE + [0.2, -0.1, 0.05]
+
+
+def straight_flight(path, n=60, speed=2.0, y=0.3):
+    """A straight flight along +x at y through a gate yawed 30 deg; its true pose and a biased estimate."""
+    with LogWriter(path, "json", force=True) as w:
+        q_true = np.array([0.0, 0.0, math.sin(GATE_YAW / 2), math.cos(GATE_YAW / 2)])
+        q_est = np.array([0.0, 0.0, math.sin((GATE_YAW + 0.1) / 2), math.cos((GATE_YAW + 0.1) / 2)])
+        w.write_gate_truth(T0, [0], [GATE_TRUE], [q_true])
+        for i in range(n):
+            t = T0 + i * DT
+            w.write_pose(t, GATE_TRUE + [-3.0 + i * DT / 1e9 * speed, y, 0.0], np.array([0.0, 0.0, 0.0, 1.0]))
+            w.write_gate_estimate(
+                t, 0, GATE_EST, q_est, "world", translation_bound_m=(0.25, 0.25, 0.15), yaw_bound_deg=8.0
+            )
+            w.write_command(t, np.array([speed, 0.0, 0.0]), "world")
+    return path
+
+
+def hull_set(points):
+    return {tuple(np.round(p, 6)) for p in np.asarray(points)}
+
+
+def test_silhouette_by_hand():
+    lo, hi = np.array([-0.075, -1.05, -1.05]), -np.array([-0.075, -1.05, -1.05])
+    top = silhouette(lo, hi, [1.0, 2.0, 3.0], [1, 0, 0, 0], (0, 1))
+    assert hull_set(top) == {(0.925, 0.95), (1.075, 0.95), (1.075, 3.05), (0.925, 3.05)}
+    # yawed 90 deg: the footprint's long side lies along x
+    q = quaternion_wxyz_from_yaw(math.pi / 2)
+    assert hull_set(silhouette(lo, hi, [0, 0, 0], q, (0, 1))) == {
+        (-1.05, -0.075),
+        (1.05, -0.075),
+        (1.05, 0.075),
+        (-1.05, 0.075),
+    }
+    # seen face-on (y-z), the outer square; rolled 45 deg about x, a diamond of half-diagonal 1.05 sqrt 2
+    assert hull_set(silhouette(lo, hi, [0, 0, 0], [1, 0, 0, 0], (1, 2))) == {
+        (a, b) for a in (-1.05, 1.05) for b in (-1.05, 1.05)
+    }
+    roll = [math.cos(math.pi / 8), math.sin(math.pi / 8), 0.0, 0.0]
+    r = 1.05 * math.sqrt(2)
+    assert hull_set(silhouette(lo, hi, [0, 0, 0], roll, (1, 2))) == hull_set([(r, 0), (0, r), (-r, 0), (0, -r)])
+    # yawed 30 deg, from above: the four corners (+-depth/2, +-outer/2) rotated
+    c, s = math.cos(GATE_YAW), math.sin(GATE_YAW)
+    corners = [(c * x - s * y, s * x + c * y) for x in (-0.075, 0.075) for y in (-1.05, 1.05)]
+    got = silhouette(lo, hi, [0, 0, 0], quaternion_wxyz_from_yaw(GATE_YAW), (0, 1))
+    assert hull_set(got) == hull_set(corners) and len(got) == 4
+
+
+def test_gate_shape_of_a_parametric_map(plot_maps):
+    shape = gate_shape_from_map(DistanceMap.load(plot_maps[1]))  # the 2.5 / 1.5 / 0.3 gate
+    np.testing.assert_allclose(shape.upper_m, [0.15, 1.25, 1.25], atol=1e-6)
+    np.testing.assert_allclose(shape.lower_m, [-0.15, -1.25, -1.25], atol=1e-6)
+    assert shape.opening_half_m == pytest.approx(0.75) and not shape.inflated
+
+
+@pytest.fixture(scope="module")
+def flight_map(tmp_path_factory):
+    return build_map(tmp_path_factory.mktemp("flight-map") / "gate.h5", resolution_m=0.1).path
+
+
+@pytest.mark.parametrize("suffix", sorted(FORMAT_CHECKS))
+def test_replay_plot_gate_outlines_and_formats(tmp_path, flight_map, saved_figures, suffix):
+    log = straight_flight(tmp_path / "s.mcap")
+    out = tmp_path / f"replay{suffix}"
+    res = CliRunner().invoke(app, ["replay", str(log), "--map", str(flight_map), "--plot", str(out), "--closed-loop"])
+    assert res.exit_code == 0, res.output
+    assert FORMAT_CHECKS[suffix](out.read_bytes())
+    (fig,) = saved_figures
+    for ax in fig.axes:  # no empty panel
+        assert drawn_artists(ax) >= 2, ax.get_title()
+    top, side = fig.axes[0], fig.axes[1]
+    shape = gate_shape_from_map(DistanceMap.load(flight_map))
+    for ax, axes in ((top, (0, 1)), (side, (0, 2))):
+        gids = sorted(p.get_gid() for p in ax.patches if p.get_gid())
+        # per gate and pose: the outer silhouette and the opening, once each
+        assert gids == ["gate 0 estimate opening", "gate 0 estimate outer", "gate 0 true opening", "gate 0 true outer"]
+        true_outer = next(p for p in ax.patches if p.get_gid() == "gate 0 true outer")
+        expect = silhouette(shape.lower_m, shape.upper_m, GATE_TRUE, quaternion_wxyz_from_yaw(GATE_YAW), axes)
+        assert hull_set(true_outer.get_xy()[:-1]) == hull_set(expect)
+        est = next(p for p in ax.patches if p.get_gid() == "gate 0 estimate outer")
+        np.testing.assert_allclose(est.get_xy()[:-1].mean(axis=0), GATE_EST[list(axes)], atol=1e-9)
+        # equal scales, and the straight flight does not squash the panel into a strip
+        assert ax.get_aspect() == 1.0
+        (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+        assert (y1 - y0) > 0.3 * (x1 - x0)
+        # the flight and the gates are inside the limits
+        flight = ax.lines[0].get_xydata()
+        assert x0 <= flight[:, 0].min() and flight[:, 0].max() <= x1
+        assert x0 <= expect[:, 0].min() and expect[:, 0].max() <= x1 and y0 <= expect[:, 1].min()
+    assert top.get_xlabel() == "x (m)" and top.get_ylabel() == "y (m)" and side.get_ylabel() == "z (m)"
+    labels = [t.get_text() for t in top.get_legend().get_texts()]
+    assert any("true pose" in t for t in labels) and any("estimate" in t for t in labels)
+
+
+def test_replay_plot_refuses_other_suffixes(tmp_path, flight_map):
+    log = straight_flight(tmp_path / "s.mcap", n=5)
+    out = tmp_path / "replay.txt"
+    res = CliRunner().invoke(app, ["replay", str(log), "--map", str(flight_map), "--plot", str(out)])
+    assert res.exit_code != 0 and not out.exists()
+    err = res.stderr.strip()
+    assert err.startswith("error:") and "replay.txt" in err and "--plot" in err and ".png" in err
+    assert len(err.splitlines()) == 1 and "Traceback" not in res.output
+
+
+def test_gate_shape_from_nodes_without_surface(gate_map):
+    class NoSurface:  # a map without a stored surface: the d <= 0 nodes and the distance at the origin
+        grid, distance, attrs = gate_map.grid, gate_map.distance, {}
+        data = type("D", (), {"vertices": None, "groups": {}})()
+        signed_estimate = staticmethod(gate_map.signed_estimate)
+
+    shape = gate_shape_from_map(NoSurface())
+    assert isinstance(shape, GateShape)
+    np.testing.assert_allclose(shape.upper_m[1:], 1.0, atol=0.06)  # the last inside node: 1.0 (bars to 1.05)
+    assert shape.opening_half_m == pytest.approx(0.75, abs=0.01)

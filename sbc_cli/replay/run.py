@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, UncheckedError
+from ..frames import quaternion_wxyz_from_xyzw
 from .align import Aligned, active_poses, align
 from .report import ReplayReport, summarize
 from .track import check_map_name, flight_with_track, read_track
@@ -252,9 +253,11 @@ def replay_log(
     from ..logs import DEFAULT_TOPICS, LogWarning, read_log
     from ..maps.sample import DistanceMap
     from .output import open_output, safe_command_like, write_results
-    from .plot import plot_replay
+    from .plot import check_plot_path, gate_drawings, gate_shape_from_map, plot_replay
     from .report import complete_report
 
+    if plot_path is not None:
+        check_plot_path(plot_path)
     for p in (out, report_path, plot_path):
         if p is not None:
             check_writable(p, force)
@@ -295,6 +298,13 @@ def replay_log(
         cmd_frame, skipped, problems = flight.cmd_frame, flight.skipped, flight.warnings
         like, frame_id = safe_command_like(flight)
         world_frame = flight.world_frame
+        if plot_path is not None:  # the gate outlines: true poses from the log, estimates from the alignment
+            maps_by_name = dmap if isinstance(dmap, dict) else {name: dmap for name in used}
+            truth_poses = (
+                flight.truth_gate_id, flight.truth_position_m, quaternion_wxyz_from_xyzw(flight.truth_quat_xyzw),
+                [flight.gate_map.get(int(g), "") for g in flight.truth_gate_id],
+            )  # fmt: skip
+            drawn = gate_drawings(al, truth_poses, {n: gate_shape_from_map(m) for n, m in maps_by_name.items()})
         # past alignment the per-message arrays are not needed: the filter reuses their memory
         del flight
         filt = SafetyFilter(dmap, config)
@@ -323,7 +333,7 @@ def replay_log(
                 progress(k, k)
             rep.output = str(out)
     if plot_path is not None:
-        plot_replay(plot_path, al, t_s, filtered, loop, config, force)
+        plot_replay(plot_path, al, t_s, filtered, loop, config, force, gates=drawn)
     if report_path is not None:
         with atomic_path(report_path, force=force) as tmp:
             tmp.write_text(json.dumps(asdict(rep), indent=2, default=float))
