@@ -10,7 +10,17 @@ __all__ = ["kkt_residual"]
 
 def kkt_residual(A, b, u0, alpha, u):
     """Largest violation of: primal feasibility, stationarity u - u0 = sum lam a - mu u with
-    lam, mu >= 0 (NNLS over the near-active constraints), complementary slackness."""
+    lam, mu >= 0 (NNLS over the near-active constraints), complementary slackness.
+
+    Rows are normalised first (the problem is the same; norms scaled so that rows near 1e-200
+    do not underflow): the tolerances are then per unit row, as the solver's are. Zero rows
+    are dropped (they hold for b <= 0; the solver reports b > 0 as infeasible).
+    """
+    A, b = np.asarray(A, dtype=float).reshape(-1, 3), np.asarray(b, dtype=float).reshape(-1)
+    mx = np.abs(A).max(axis=1, initial=0.0)
+    keep = mx > 0
+    nr = mx[keep] * np.linalg.norm(A[keep] / mx[keep, None], axis=1)
+    A, b = A[keep] / nr[:, None], b[keep] / nr
     r = A @ u - b if len(b) else np.zeros(0)
     nu = np.linalg.norm(u)
     prim = max([0.0, nu - alpha] + ([-r.min()] if len(b) else []))

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 from kkt import kkt_residual
 
@@ -83,6 +83,9 @@ def problems(draw):
     return A, b, u0, alpha
 
 
+@example(  # hypothesis found it: a row of norm 4e-171 (the oracle's absolute tolerances called it active)
+    (np.array([[[0.0, 0.0, 3.95654528e-171]]]), np.array([[-1.31178756e-137]]), np.array([[1.0, 0.0, 2.0]]), 1.0)
+)
 @settings(max_examples=400, deadline=None)
 @given(problems())
 def test_kkt_hypothesis(p):
@@ -457,6 +460,14 @@ def test_one_state_kernel_at_extreme_row_norms(scale):
         assert ss == sb[0] and np.array_equal(us, ub[0])
 
 
+@example(  # hypothesis found it: a row of norm 4e-252 whose |a|^2 underflows (the oracle dropped it)
+    (
+        np.array([[[0.0, 0.0, 3.88952789e-252], [0.0, 0.0, 0.0], [0.0, 1.0, -1.0]]]),
+        np.array([[0.0, 0.0, 1.0]]),
+        np.array([[0.0, 0.0, 0.0]]),
+        1.0,
+    )
+)
 @settings(max_examples=300, deadline=None)
 @given(problems())
 def test_one_state_kernel_kkt_and_clarabel(p):
@@ -473,9 +484,11 @@ def test_one_state_kernel_kkt_and_clarabel(p):
         assert (A[0] @ u - b[0] >= -1e-9).all()  # no multipliers exist (tangent plane): feasible
     # clarabel's tolerances are absolute: give it unit rows (the problem is the same; a zero row
     # holds here, or the status would be INFEASIBLE)
-    nr = np.linalg.norm(A[0], axis=1)
-    keep = nr > 0
-    uc, cs = clarabel_qp(A[0][keep] / nr[keep, None], b[0][keep] / nr[keep], u0[0], alpha)
+    # (norms scaled first: |a|^2 of a row near 1e-252 underflows, and dropping it would change the problem)
+    mx = np.abs(A[0]).max(axis=1, initial=0.0)
+    keep = mx > 0
+    nr = mx[keep] * np.linalg.norm(A[0][keep] / mx[keep, None], axis=1)
+    uc, cs = clarabel_qp(A[0][keep] / nr[:, None], b[0][keep] / nr, u0[0], alpha)
     if cs == "Solved":
         np.testing.assert_allclose(u, uc, atol=1e-5)
 
