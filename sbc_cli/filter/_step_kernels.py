@@ -597,6 +597,49 @@ def step_from_samples(d, grad, coll, u, cfg):
 
 
 @_jit
+def _gate_points(buf, G):
+    """The state of ``buf`` in each gate's frame, x_gate = R^T (x - t): points (G, 3), rotations (G, 3, 3)."""
+    x0, x1, x2 = buf[0], buf[1], buf[2]
+    p = np.empty((G, 3))
+    rot = np.empty((G, 3, 3))
+    for j in range(G):
+        o = 6 + 7 * j
+        v0, v1, v2 = x0 - buf[o], x1 - buf[o + 1], x2 - buf[o + 2]
+        w, x, y, z = buf[o + 3], buf[o + 4], buf[o + 5], buf[o + 6]
+        R = rot[j]  # frames._rotation_of_unit
+        R[0, 0] = 1 - 2 * (y * y + z * z)
+        R[0, 1] = 2 * (x * y - w * z)
+        R[0, 2] = 2 * (x * z + w * y)
+        R[1, 0] = 2 * (x * y + w * z)
+        R[1, 1] = 1 - 2 * (x * x + z * z)
+        R[1, 2] = 2 * (y * z - w * x)
+        R[2, 0] = 2 * (x * z - w * y)
+        R[2, 1] = 2 * (y * z + w * x)
+        R[2, 2] = 1 - 2 * (x * x + y * y)
+        for a in range(3):  # x_gate = R^T (x - t), terms in order
+            p[j, a] = R[0, a] * v0 + R[1, a] * v1 + R[2, a] * v2
+    return p, rot
+
+
+@_jit
+def _world_samples(rot, value, g, collision, in_map):
+    """Map samples in the gate frames -> d (G,) (-1 in collision), world gradients (G, 3), collision (G,)."""
+    G = value.shape[0]
+    d = np.empty(G)
+    grad = np.empty((G, 3))
+    coll = np.zeros(G, np.bool_)
+    for j in range(G):
+        R = rot[j]
+        for a in range(3):  # g_world = R g_gate, as frames' einsum adds: (t0 + t2) + t1
+            grad[j, a] = (R[a, 0] * g[j, 0] + R[a, 2] * g[j, 2]) + R[a, 1] * g[j, 1]
+        inm = in_map[j]
+        col = (collision[j] and inm) or (inm and value[j] <= 0)  # contact counts as collision
+        coll[j] = col
+        d[j] = -1.0 if col else value[j]
+    return d, grad, coll
+
+
+@_jit
 def step_on_map(buf, consts, dflat, gflat):
     """``SafetyFilter._filter`` of one state on a ``DistanceMap`` (``_sample`` included).
 
@@ -620,41 +663,14 @@ def step_on_map(buf, consts, dflat, gflat):
     if not (math.isfinite(x0) and math.isfinite(x1) and math.isfinite(x2)):
         out[:] = np.nan
         return out, -1, 1
-    p = np.empty((G, 3))
-    rot = np.empty((G, 3, 3))
-    for j in range(G):
-        o = 6 + 7 * j
-        v0, v1, v2 = x0 - buf[o], x1 - buf[o + 1], x2 - buf[o + 2]
-        w, x, y, z = buf[o + 3], buf[o + 4], buf[o + 5], buf[o + 6]
-        R = rot[j]  # frames._rotation_of_unit
-        R[0, 0] = 1 - 2 * (y * y + z * z)
-        R[0, 1] = 2 * (x * y - w * z)
-        R[0, 2] = 2 * (x * z + w * y)
-        R[1, 0] = 2 * (x * y + w * z)
-        R[1, 1] = 1 - 2 * (x * x + z * z)
-        R[1, 2] = 2 * (y * z - w * x)
-        R[2, 0] = 2 * (x * z - w * y)
-        R[2, 1] = 2 * (y * z + w * x)
-        R[2, 2] = 1 - 2 * (x * x + y * y)
-        for a in range(3):  # x_gate = R^T (x - t), terms in order
-            p[j, a] = R[0, a] * v0 + R[1, a] * v1 + R[2, a] * v2
+    p, rot = _gate_points(buf, G)
     shape = np.empty(3, np.int64)
     for a in range(3):
         shape[a] = np.int64(consts[19 + a])
     value, g, collision, in_map = sample_map(
         p, consts[9:12], consts[12:15], shape, consts[15:18], dflat, gflat, consts[22] != 0, consts[18]
     )
-    d = np.empty(G)
-    grad = np.empty((G, 3))
-    coll = np.zeros(G, np.bool_)
-    for j in range(G):
-        R = rot[j]
-        for a in range(3):  # g_world = R g_gate, as frames' einsum adds: (t0 + t2) + t1
-            grad[j, a] = (R[a, 0] * g[j, 0] + R[a, 2] * g[j, 2]) + R[a, 1] * g[j, 1]
-        inm = in_map[j]
-        col = (collision[j] and inm) or (inm and value[j] <= 0)  # contact counts as collision
-        coll[j] = col
-        d[j] = -1.0 if col else value[j]
+    d, grad, coll = _world_samples(rot, value, g, collision, in_map)
     # the arguments' types those of step's other path, so that both share one compiled kernel
     u, st, margin, h, code = step_from_samples(d, grad, coll, buf[3:6].copy(), consts)
     out[0], out[1], out[2], out[3] = u[0], u[1], u[2], margin
@@ -687,28 +703,8 @@ def step_on_maps(buf, consts, table, dflat, gflat, which):
     if not (math.isfinite(x0) and math.isfinite(x1) and math.isfinite(x2)):
         out[:] = np.nan
         return out, -1, 1
-    p = np.empty((G, 3))
-    rot = np.empty((G, 3, 3))
-    for j in range(G):
-        o = 6 + 7 * j
-        v0, v1, v2 = x0 - buf[o], x1 - buf[o + 1], x2 - buf[o + 2]
-        w, x, y, z = buf[o + 3], buf[o + 4], buf[o + 5], buf[o + 6]
-        R = rot[j]  # frames._rotation_of_unit
-        R[0, 0] = 1 - 2 * (y * y + z * z)
-        R[0, 1] = 2 * (x * y - w * z)
-        R[0, 2] = 2 * (x * z + w * y)
-        R[1, 0] = 2 * (x * y + w * z)
-        R[1, 1] = 1 - 2 * (x * x + z * z)
-        R[1, 2] = 2 * (y * z - w * x)
-        R[2, 0] = 2 * (x * z - w * y)
-        R[2, 1] = 2 * (y * z + w * x)
-        R[2, 2] = 1 - 2 * (x * x + y * y)
-        for a in range(3):  # x_gate = R^T (x - t), terms in order
-            p[j, a] = R[0, a] * v0 + R[1, a] * v1 + R[2, a] * v2
+    p, rot = _gate_points(buf, G)
     shape = np.empty(3, np.int64)
-    d = np.empty(G)
-    grad = np.empty((G, 3))
-    coll = np.zeros(G, np.bool_)
     certified = consts[9] != 0
     value = np.empty(G)
     g = np.empty((G, 3))
@@ -741,14 +737,7 @@ def step_on_maps(buf, consts, table, dflat, gflat, which):
                 value[j], collision[j], in_map[j] = v[i], c[i], im[i]
                 g[j, 0], g[j, 1], g[j, 2] = gg[i, 0], gg[i, 1], gg[i, 2]
                 i += 1
-    for j in range(G):
-        R = rot[j]
-        for a in range(3):  # g_world = R g_gate, as frames' einsum adds: (t0 + t2) + t1
-            grad[j, a] = (R[a, 0] * g[j, 0] + R[a, 2] * g[j, 2]) + R[a, 1] * g[j, 1]
-        inm = in_map[j]
-        col = (collision[j] and inm) or (inm and value[j] <= 0)  # contact counts as collision
-        coll[j] = col
-        d[j] = -1.0 if col else value[j]
+    d, grad, coll = _world_samples(rot, value, g, collision, in_map)
     u, st, margin, h, code = step_from_samples(d, grad, coll, buf[3:6].copy(), consts)
     out[0], out[1], out[2], out[3] = u[0], u[1], u[2], margin
     out[4 : 4 + G] = d
