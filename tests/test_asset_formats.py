@@ -155,10 +155,11 @@ def test_mjcf_primitive_sizes_follow_mujoco(tmp_path):
     assert cyl.kind == "cylinder" and cyl.size_m == (0.05, 0.8)
     assert cap.kind == "capsule" and cap.size_m == pytest.approx((0.05, 5.0))
     np.testing.assert_allclose(cap.transform[:3, 3], [1, 3.5, 5])
-    np.testing.assert_allclose(cap.transform[:3, 2], [0, 0.6, 0.8], atol=1e-15)
+    # MuJoCo's fromto frame turns +z to from - to (tests/test_mjcf_mujoco.py checks it against MuJoCo)
+    np.testing.assert_allclose(cap.transform[:3, 2], [0, -0.6, -0.8], atol=1e-15)
     assert sphere.kind == "sphere" and sphere.size_m == (0.25,)
     assert rod.size_m == pytest.approx((0.2, 0.2, 2.0))
-    np.testing.assert_allclose(rod.transform[:3, 2], [1, 0, 0], atol=1e-15)
+    np.testing.assert_allclose(rod.transform[:3, 2], [-1, 0, 0], atol=1e-15)
 
 
 def _rotation_of(tmp_path, attrs: str, compiler: str = "") -> np.ndarray:

@@ -11,10 +11,19 @@ What is read, as MuJoCo's XML reference defines it:
 * ``<worldbody>``, ``<body>`` and ``<frame>`` placed by ``pos`` and one of ``quat``
   (w x y z), ``axisangle``, ``euler``, ``xyaxes``, ``zaxis``, walked without recursion;
 * ``<geom>`` of type ``box`` (half-sizes), ``sphere`` (radius), ``cylinder`` and
-  ``capsule`` (radius, half-length), also by ``fromto``: exact primitives; ``ellipsoid``
-  (meshed); ``mesh`` with ``<asset><mesh file scale>`` or inline ``vertex``/``face``
-  (placed by the geom's frame: MuJoCo's own re-centring of meshes is undone by it too).
-  Geoms with ``contype = conaffinity = 0`` are visual only and skipped.
+  ``capsule`` (radius, half-length), also by ``fromto`` (MuJoCo's frame: +z turned to
+  ``from - to``; ``pos`` beside it is refused, as MuJoCo does): exact primitives;
+  ``ellipsoid`` (meshed); ``mesh`` with ``<asset><mesh file scale refpos refquat>`` or inline
+  ``vertex``/``face`` (vertices ``S R(refquat)^T (v - refpos)``, placed by the geom's frame:
+  MuJoCo's own re-centring of meshes is undone by it too). A geom's ``size`` overrides the
+  leading numbers of its class's (``size="0.5"`` over ``"1 2 3"`` is ``0.5 2 3``).
+* Geoms with ``contype = conaffinity = 0`` collide with nothing in MuJoCo: they are visual
+  only and skipped (the ``class="visual"`` convention of mujoco_menagerie and
+  lsy_drone_racing). ``group`` does not change collisions and is not looked at; a geom with
+  either bit set is read, whatever the drone's own bits.
+
+``tests/test_mjcf_mujoco.py`` checks every rule against MuJoCo's compiler (``mj_forward``'s
+``geom_xpos``, ``geom_xmat``, ``geom_size``), on hand-written and generated models.
 
 ``link`` picks a ``<body>`` by name: its geoms and those of the bodies inside it, in its frame.
 MuJoCo collides with the convex hull of a mesh; the map uses the mesh itself (a gate's
@@ -159,7 +168,12 @@ def _attributes(elem, classes: dict, kind: str, inherited: str | None, xml: XmlS
     if any(k in elem.attrib for k in (*_ORIENTATIONS, "fromto")):
         for k in (*_ORIENTATIONS, "fromto"):
             defaults.pop(k, None)
-    return {**defaults, **elem.attrib}
+    merged = {**defaults, **elem.attrib}
+    if kind == "geom" and "size" in elem.attrib and "size" in defaults:
+        # MuJoCo reads size into the class's values: size="0.5" over "1 2 3" is (0.5, 2, 3)
+        own, inherited = elem.attrib["size"].split(), defaults["size"].split()
+        merged["size"] = " ".join(own + inherited[len(own) :])
+    return merged
 
 
 # ----------------------------------------------------------------------------- frames
@@ -255,24 +269,34 @@ class _MeshAssets:
         if name not in self.specs:
             raise xml.error(geom, f"mesh {name!r} is not defined in <asset>", source)
         mesh, attrs = self.specs[name]
-        for key, default in (("refpos", (0, 0, 0)), ("refquat", (1, 0, 0, 0))):
-            given = xml.floats(mesh, attrs.get(key), len(default), key, source, default)
-            if not np.allclose(given, default):
-                raise xml.error(mesh, f"{key} is not supported", source)
         if attrs.get("builtin") is not None or mesh.find("plugin") is not None:
             raise xml.error(mesh, "builtin and plugin meshes are not supported", source)
         scale = xml.floats(mesh, attrs.get("scale"), 3, "mesh scale", source, (1, 1, 1))
+        if np.any(scale == 0):
+            raise xml.error(mesh, "mesh has a zero scale", source)
+        # MuJoCo's order: the vertices in the reference frame, then scaled, then placed by the geom
+        placed = transform @ np.diag([*scale, 1.0]) @ _reference(mesh, attrs, xml, source)
         if attrs.get("file"):
             ref = attrs["file"]
             name_only = Path(ref.replace("\\", "/")).name if self.compiler.strippath else ref
             path = parts.roots.resolve(name_only, self.compiler.mesh_base(source), source, what="mesh")
-            parts.mesh_file(path, transform, scale, where, reference=ref)
+            parts.mesh_file(path, placed, where=where, reference=ref)
             return
         if name not in self.loaded:
             self.loaded[name] = [_inline_mesh(mesh, attrs, xml, source)]
-        if np.any(scale == 0):
-            raise xml.error(mesh, "mesh has a zero scale", source)
-        parts.meshes(self.loaded[name], transform @ np.diag([*scale, 1.0]), where)
+        parts.meshes(self.loaded[name], placed, where)
+
+
+def _reference(mesh, attrs: dict, xml: XmlSource, source: Path) -> np.ndarray:
+    """T (4, 4) with ``T v = R(refquat)^T (v - refpos)``: vertices given relative to ``refpos``/``refquat``."""
+    refpos = xml.floats(mesh, attrs.get("refpos"), 3, "refpos", source, (0, 0, 0))
+    refquat = xml.floats(mesh, attrs.get("refquat"), 4, "refquat", source, (1, 0, 0, 0))
+    if np.linalg.norm(refquat) < 1e-12:
+        raise xml.error(mesh, "refquat has zero length", source)
+    t = np.eye(4)
+    t[:3, :3] = rotation_from_quaternion(refquat).T
+    t[:3, 3] = -t[:3, :3] @ refpos
+    return t
 
 
 def _inline_mesh(mesh, attrs: dict, xml: XmlSource, source: Path):
@@ -343,12 +367,21 @@ def _walk(root, xml: XmlSource, parts, compiler, classes, meshes, link: str | No
     return visual
 
 
+def _bits(geom, attrs: dict, key: str, xml: XmlSource, source: Path) -> int:
+    """The integer collision bitmask ``key`` (1 when not given, as in MuJoCo)."""
+    text = attrs.get(key, "1").strip()
+    try:
+        return int(text)
+    except ValueError:
+        raise xml.error(geom, f"{key} {text!r} is not an integer", source) from None
+
+
 def _add_geom(geom, t: np.ndarray, childclass, xml: XmlSource, parts, compiler, classes, meshes) -> bool:
     """Add one geom; False if it is visual only (skipped)."""
     source = parts.source
     attrs = _attributes(geom, classes, "geom", childclass, xml, source)
-    if attrs.get("contype", "1").strip() == "0" and attrs.get("conaffinity", "1").strip() == "0":
-        return False
+    if _bits(geom, attrs, "contype", xml, source) == 0 and _bits(geom, attrs, "conaffinity", xml, source) == 0:
+        return False  # collides with nothing (group alone does not change collisions)
     kind = attrs.get("type") or ("mesh" if attrs.get("mesh") else "sphere")
     where = xml.where(geom)
     size = xml.floats(geom, attrs.get("size"), (1, 2, 3), "size", source, (0, 0, 0))
@@ -357,9 +390,12 @@ def _add_geom(geom, t: np.ndarray, childclass, xml: XmlSource, parts, compiler, 
     if fromto is not None:
         if kind not in ("capsule", "cylinder", "box", "ellipsoid"):
             raise xml.error(geom, f"fromto does not apply to a {kind}", source)
+        if "pos" in attrs:
+            raise xml.error(geom, "both pos and fromto defined (MuJoCo refuses it too)", source)
         ends = xml.floats(geom, fromto, 6, "fromto", source)
         frame = np.eye(4)
-        frame[:3, :3] = _z_to(ends[3:] - ends[:3], geom, xml, source)
+        # MuJoCo turns +z to from - to (mjuu_z2quat): a fromto box's square section depends on it
+        frame[:3, :3] = _z_to(ends[:3] - ends[3:], geom, xml, source)
         frame[:3, 3] = (ends[:3] + ends[3:]) / 2
         half = np.linalg.norm(ends[3:] - ends[:3]) / 2
         size = np.array([size[0], size[0], half]) if kind in ("box", "ellipsoid") else np.array([size[0], half, 0])
