@@ -4,8 +4,9 @@
 ``mj_forward`` and returns every geom's world solid as MuJoCo has it (``geom_xpos``,
 ``geom_xmat``, ``geom_size``, ``geom_type``; a mesh's world vertices from ``mesh_vert``).
 :func:`assert_same_solids` compares them with the parts sbc's reader returns
-(:func:`sbc_cli.geometry.formats.asset_parts`), solid by solid and independent of order
-and of the frame's symmetries (a box's corners, a cylinder's axis up to sign, ...).
+(:func:`sbc_cli.geometry.formats.asset_parts`), solid by solid, independent of their order
+(paired by their bounding boxes) and of the frames' symmetries (a box's corners, a cylinder's
+axis up to sign, ...).
 """
 
 from __future__ import annotations
@@ -65,18 +66,30 @@ def colliding(solids) -> list[MjSolid]:
     return [s for s in solids if s.contype or s.conaffinity]
 
 
-def _centre(part) -> np.ndarray:
+def _bounds(part) -> np.ndarray:
+    """An sbc part's axis-aligned bounds (3, 2)."""
     from sbc_cli.geometry.primitives import Primitive
 
     if isinstance(part, Primitive):
-        return part.transform[:3, 3]
-    return part.bounds.mean(axis=0)
+        return part.bounds_m
+    return np.asarray(part.bounds).T
 
 
-def _mj_centre(s: MjSolid) -> np.ndarray:
+def _mj_bounds(s: MjSolid) -> np.ndarray:
+    """A MuJoCo solid's axis-aligned bounds (3, 2), from its pose and sizes alone."""
     if s.kind == "mesh":
-        return (s.vertices.min(axis=0) + s.vertices.max(axis=0)) / 2
-    return s.pos
+        return np.stack([s.vertices.min(axis=0), s.vertices.max(axis=0)], axis=1)
+    if s.kind == "box":
+        half = np.abs(s.rot) @ s.size
+    elif s.kind == "sphere":
+        half = np.full(3, s.size[0])
+    elif s.kind == "ellipsoid":
+        half = np.sqrt((s.rot * s.size) ** 2 @ np.ones(3))
+    else:
+        axis, radius = s.rot[:, 2], s.size[0]
+        ring = radius if s.kind == "capsule" else radius * np.sqrt(np.clip(1 - axis**2, 0, 1))
+        half = np.abs(axis) * s.size[1] + ring
+    return np.stack([s.pos - half, s.pos + half], axis=1)
 
 
 def _kind_of(part) -> str:
@@ -137,10 +150,7 @@ def assert_same_solids(path: Path, tol: float = 1e-9) -> None:
     if not theirs:
         return
     cost = np.array(
-        [
-            [np.linalg.norm(_centre(p) - _mj_centre(s)) + (0.0 if _compatible(s, p) else 1e9) for p in mine]
-            for s in theirs
-        ]
+        [[np.abs(_bounds(p) - _mj_bounds(s)).sum() + (0.0 if _compatible(s, p) else 1e9) for p in mine] for s in theirs]
     )
     rows, cols = linear_sum_assignment(cost)
     problems = []

@@ -260,6 +260,17 @@ def _model(draw) -> str:
     return f"<mujoco>{compiler}{default}{asset}<worldbody>{body}</worldbody></mujoco>"
 
 
+def test_concentric_solids_are_told_apart(tmp_path):
+    """Found by the generated test (an oracle fix: solids are paired by their bounding boxes, not centres)."""
+    path = _write(
+        tmp_path,
+        '<mujoco><default><default class="c0"><geom type="ellipsoid" size="1 1 1"/></default></default>'
+        '<worldbody><body pos="0.1094 0 0"><geom class="c0" pos="0 1 0"/><geom class="c0" size="0.5" pos="0 1 0"/>'
+        "</body></worldbody></mujoco>",
+    )
+    assert_same_solids(path)
+
+
 @pytest.fixture(scope="module")
 def mesh_folder(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("mjcf")
