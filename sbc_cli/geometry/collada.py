@@ -5,18 +5,25 @@ A ``.dae`` file is XML from someone else. It is parsed here first, defused and b
 may use a node many times and nodes may use each other in chains, so a small file can
 describe an exponential number of meshes or a cycle. Only a file that passes is handed to
 pycollada. Its ``<asset><unit meter>`` is the length of one of its units in metres (as
-Gazebo and RViz apply it); its ``<up_axis>`` is ignored, as Gazebo and RViz do.
+Gazebo and RViz apply it); its ``<up_axis>`` is ignored, as Gazebo and RViz do (Gazebo's
+Collada loader does not parse it: gazebo-classic issue 1305), so a ``Y_UP`` file maps as
+its vertices are written. A ``<rotate>`` whose axis is not a unit vector is a rotation
+about that axis (as Gazebo's loader, which makes a quaternion of it, and assimp read it);
+pycollada would make a non-rigid matrix of it, so such axes are normalised in the text
+handed to it.
 """
 
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
+from typing import NamedTuple
 
 from ..errors import MeshError
 from .assetxml import XmlSource, local_name, read_xml
 
-__all__ = ["MAX_DAE_BYTES", "MAX_DAE_INSTANCES", "check_collada"]
+__all__ = ["MAX_DAE_BYTES", "MAX_DAE_INSTANCES", "CheckedCollada", "check_collada"]
 
 #: Largest Collada file read, bytes (its arrays are text, about 3x a binary STL).
 MAX_DAE_BYTES = 512 << 20
@@ -26,8 +33,16 @@ MAX_DAE_INSTANCES = 100_000
 _MAX_DAE_DEPTH = 64
 
 
-def check_collada(path: Path) -> float:
-    """Check the Collada file ``path``; return its unit (m). Raises MeshError naming the file."""
+class CheckedCollada(NamedTuple):
+    """A Collada file that passed: its unit (m) and, when some ``<rotate>`` axes were not unit
+    vectors, the file's bytes with them normalised (None: read the file as it is)."""
+
+    unit_m: float
+    data: bytes | None = None
+
+
+def check_collada(path: Path) -> CheckedCollada:
+    """Check the Collada file ``path``; return its unit (m) and text to read. Raises MeshError naming the file."""
     try:
         import collada  # noqa: F401  (pycollada, trimesh's Collada reader)
     except ImportError:
@@ -48,7 +63,49 @@ def check_collada(path: Path) -> float:
                     if not (math.isfinite(unit_m) and unit_m > 0):
                         raise source.error(unit, f"unit meter={unit.get('meter')!r} is not a number > 0", path)
     _check_instances(root, source, path)
-    return unit_m
+    if not _rotations_need_normalising(root, source, path):
+        return CheckedCollada(unit_m)
+    return CheckedCollada(unit_m, _ROTATE.sub(_normalised_rotate, path.read_bytes()))
+
+
+# <rotate ...>x y z angle</rotate>, with or without a namespace prefix
+_ROTATE = re.compile(rb"<((?:[\w.-]+:)?rotate)(\s[^>]*)?>([^<]*)</\1\s*>")
+
+
+def _rotate_values(text: str | None) -> list[float] | None:
+    try:
+        values = [float(v) for v in (text or "").split()]
+    except ValueError:
+        return None
+    return values if len(values) == 4 and all(math.isfinite(v) for v in values) else None
+
+
+def _rotations_need_normalising(root, source: XmlSource, path: Path) -> bool:
+    """Whether some ``<rotate>`` axis is not a unit vector; refuse one of zero length (no rotation axis)."""
+    need = False
+    for elem in root.iter():
+        if local_name(elem.tag) != "rotate":
+            continue
+        values = _rotate_values(elem.text)
+        if values is None:
+            continue  # pycollada refuses it with its own message
+        norm = math.hypot(*values[:3])
+        if norm == 0.0:
+            if values[3] != 0.0:
+                raise source.error(elem, "rotate has a zero axis", path)
+            continue
+        need |= abs(norm - 1.0) > 1e-12
+    return need
+
+
+def _normalised_rotate(match: re.Match) -> bytes:
+    values = _rotate_values(match.group(3).decode("ascii", "replace"))
+    norm = math.hypot(*values[:3]) if values is not None else 0.0
+    if norm == 0.0:
+        return match.group(0)
+    text = " ".join(repr(v / norm) for v in values[:3]) + f" {values[3]!r}"
+    tag = match.group(1)
+    return b"<" + tag + (match.group(2) or b"") + b">" + text.encode() + b"</" + tag + b">"
 
 
 def _check_instances(root, source: XmlSource, path: Path) -> None:

@@ -10,6 +10,7 @@ and paths that resolve outside every root, are refused; nothing is downloaded.
 
 from __future__ import annotations
 
+import io
 import itertools
 import math
 import urllib.parse
@@ -251,8 +252,8 @@ def parts_from_file(path: Path, roots: AssetRoots | None = None) -> list:
     """The triangle parts (trimesh.Trimesh, in the file's frame, metres) of a trimesh-loadable file.
 
     Files the mesh references (textures, glTF buffers) are read only inside ``roots``
-    (default: the file's folder). A Collada file is checked first (:mod:`.collada`) and
-    scaled by its ``<unit meter>``.
+    (default: the file's folder). A Collada file is checked first (:mod:`.collada`: its
+    non-unit ``<rotate>`` axes normalised) and scaled by its ``<unit meter>``.
     """
     import trimesh
 
@@ -261,17 +262,18 @@ def parts_from_file(path: Path, roots: AssetRoots | None = None) -> list:
     kind = path.suffix.lstrip(".").lower()
     _check_size(path, path)
     check_mesh_file(path)  # the declared triangle count, before anything is loaded
-    unit_m = 1.0
+    unit_m, data = 1.0, None
     if kind == "dae":
         from .collada import check_collada
 
-        unit_m = check_collada(path)
+        unit_m, data = check_collada(path)
     resolver = _ConfinedResolver(path.parent, roots, path)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             # process=False: trimesh would otherwise drop NaN vertices before we can refuse them
-            scene = trimesh.load_scene(str(path), file_type=kind, resolver=resolver, allow_remote=False, process=False)
+            source = str(path) if data is None else io.BytesIO(data)
+            scene = trimesh.load_scene(source, file_type=kind, resolver=resolver, allow_remote=False, process=False)
     except MeshError:
         raise
     except ImportError as exc:  # the installation, not the file
