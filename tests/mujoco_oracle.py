@@ -133,9 +133,17 @@ def _check(s: MjSolid, part, tol: float) -> str | None:
         return None if ok else f"ellipsoid vertices at {r.min():.6g}..{r.max():.6g} of the radii"
     mine = np.asarray(part.vertices)
     scale = max(1.0, float(np.abs(s.vertices).max()))
-    gap = max(_nearest(s.vertices, mine), _nearest(mine, s.vertices))
-    # mesh_vert is float32
-    return None if gap <= 1e-5 * scale else f"mesh vertices differ by {gap:.3g}"
+    tol = 1e-5 * scale  # mesh_vert is float32
+    gap = _nearest(mine, s.vertices)
+    if gap > tol:
+        return f"mesh vertices differ by {gap:.3g}"
+    from scipy.spatial import Delaunay, cKDTree
+
+    # every MuJoCo vertex is one of sbc's, or inside them (a <mesh vertex> without faces is its convex hull)
+    far = s.vertices[cKDTree(mine).query(s.vertices)[0] > tol]
+    if len(far) and np.any(Delaunay(mine).find_simplex(far) < 0):
+        return "MuJoCo's mesh has vertices outside sbc's"
+    return None
 
 
 def assert_same_solids(path: Path, tol: float = 1e-9) -> None:

@@ -125,6 +125,26 @@ def test_mesh_scale_refpos_refquat_and_meshdir(tmp_path):
     assert_same_solids(path)
 
 
+def test_include_assetdir_strippath_and_inline_meshes(tmp_path):
+    """An included body; a mesh file found by strippath in assetdir; inline meshes with faces (scaled) and
+    without (MuJoCo's convex hull of the vertices, an interior one dropped)."""
+    (tmp_path / "parts").mkdir()
+    (tmp_path / "assets").mkdir()
+    _box_stl(tmp_path / "assets")
+    (tmp_path / "parts" / "body.xml").write_text(
+        '<mujoco><body name="g" pos="0 0 1" euler="10 20 30"><geom type="mesh" mesh="b" pos="0.5 0 0"/>'
+        '<geom type="mesh" mesh="inline"/><geom type="mesh" mesh="hull" pos="0 3 0"/></body></mujoco>'
+    )
+    path = _write(
+        tmp_path,
+        '<mujoco><compiler assetdir="assets" strippath="true"/><asset><mesh file="some/where/b.stl"/>'
+        '<mesh name="inline" vertex="0 0 0 1 0 0 0 1 0 0 0 1" face="0 2 1 0 1 3 0 3 2 1 2 3" scale="2 1 1"/>'
+        '<mesh name="hull" vertex="0 0 0 1 0 0 0 1 0 0 0 1 1 1 1 0.2 0.2 0.2"/></asset>'
+        '<worldbody><include file="parts/body.xml"/></worldbody></mujoco>',
+    )
+    assert_same_solids(path)
+
+
 def test_frames_childclass_and_euler_sequences(tmp_path):
     path = _write(
         tmp_path,
