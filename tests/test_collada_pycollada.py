@@ -114,7 +114,12 @@ def _boxes(m: np.ndarray) -> np.ndarray:
 
 _NUM = st.floats(-2, 2, allow_nan=False).map(lambda v: round(v, 3))
 _POS = st.floats(0.3, 2, allow_nan=False).map(lambda v: round(v, 3))
-_AXIS = st.tuples(_NUM, _NUM, _NUM).filter(lambda v: math.hypot(*v) > 0.2)
+# unit axes, as exporters write them (6 digits)
+_AXIS = (
+    st.tuples(_NUM, _NUM, _NUM)
+    .filter(lambda v: math.hypot(*v) > 0.2)
+    .map(lambda v: tuple(round(c / math.hypot(*v), 6) for c in v))
+)
 
 
 @st.composite
@@ -160,33 +165,34 @@ def test_node_chains_units_and_up_axis(tmp_path, outer, inner, direct, unit, up)
     mine = _sbc(path)
     scale = max(1.0, float(np.abs(by_spec).max()))
     np.testing.assert_allclose(_canonical(mine / scale), _canonical(by_spec / scale), atol=2e-5)
-    if all(kind != "rotate" for kind, _ in outer + inner + direct):
-        # pycollada scales a rotation by a non-unit axis (see the test below); elsewhere it is the reference
-        np.testing.assert_allclose(_canonical(mine / scale), _canonical(s * theirs / scale), atol=2e-5)
+    np.testing.assert_allclose(_canonical(mine / scale), _canonical(s * theirs / scale), atol=2e-5)
 
 
-def test_rotate_about_a_non_unit_axis_is_a_rotation(tmp_path):
-    """``<rotate>0 0 0.5 30</rotate>`` turns 30 degrees about z, as Gazebo and assimp read it; pycollada's
-    matrix of it is not a rotation (it shrinks the box), so sbc normalises the axis before pycollada reads it."""
-    for axis in ("0 0 0.5", "0 0 2", "1 1 0"):
-        path = tmp_path / "r.dae"
-        path.write_text(_dae(f'<node><rotate>{axis} 30</rotate><instance_geometry url="#box"/></node>'))
-        a = np.array([float(v) for v in axis.split()])
-        want = _boxes(_chain([("rotate", (*a, 30.0))]))
-        np.testing.assert_allclose(_canonical(_sbc(path)), _canonical(want), atol=2e-6)
-        theirs, _ = _pycollada(path)
-        if abs(np.linalg.norm(a) - 1) > 1e-9:
-            assert np.abs(_canonical(theirs) - _canonical(want)).max() > 0.01  # pycollada's reading differs
+def test_rotate_axis_within_rounding_is_normalised(tmp_path):
+    """An exporter's 6-digit unit axis: a rotation (pycollada alone would scale by its length, by 1e-6)."""
+    path = tmp_path / "r.dae"
+    path.write_text(_dae('<node><rotate>0.57735 0.57735 0.57735 120</rotate><instance_geometry url="#box"/></node>'))
+    want = _boxes(_chain([("rotate", (1.0, 1.0, 1.0, 120.0))]))
+    np.testing.assert_allclose(_canonical(_sbc(path)), _canonical(want), atol=2e-6)
 
 
-def test_rotate_about_a_zero_axis_is_refused(tmp_path):
+@pytest.mark.parametrize("axis", ["0 0 0.5", "0 0 2", "1 1 0", "0 0 0"])
+def test_rotate_about_a_non_unit_axis_is_refused(tmp_path, axis):
+    """``<rotate>0 0 0.5 30</rotate>``: the spec turns 30 degrees about z (glRotate normalises), Gazebo's loader
+    (gz-math SetFromAxisAngle) and pycollada put the raw axis in the matrix and shrink the box: refused."""
     from sbc_cli.errors import MeshError
 
-    path = tmp_path / "z.dae"
-    path.write_text(_dae('<node><rotate>0 0 0 30</rotate><instance_geometry url="#box"/></node>'))
-    with pytest.raises(MeshError, match="rotate has a zero axis") as info:
+    path = tmp_path / "r.dae"
+    path.write_text(_dae(f'<node><rotate>{axis} 30</rotate><instance_geometry url="#box"/></node>'))
+    a = np.array([float(v) for v in axis.split()])
+    if np.linalg.norm(a) > 0:
+        theirs, _ = _pycollada(path)
+        want = _boxes(_chain([("rotate", (*a, 30.0))]))
+        assert np.abs(_canonical(theirs) - _canonical(want)).max() > 0.01  # the readings differ
+    with pytest.raises(MeshError, match="is not a unit vector") as info:
         asset_parts(path)
-    assert "z.dae" in str(info.value) and "\n" not in str(info.value)
+    message = str(info.value)
+    assert "r.dae" in message and "<rotate>" in message and "\n" not in message
 
 
 def test_up_axis_is_not_applied(tmp_path):

@@ -7,10 +7,13 @@ describe an exponential number of meshes or a cycle. Only a file that passes is 
 pycollada. Its ``<asset><unit meter>`` is the length of one of its units in metres (as
 Gazebo and RViz apply it); its ``<up_axis>`` is ignored, as Gazebo and RViz do (Gazebo's
 Collada loader does not parse it: gazebo-classic issue 1305), so a ``Y_UP`` file maps as
-its vertices are written. A ``<rotate>`` whose axis is not a unit vector is a rotation
-about that axis (as Gazebo's loader, which makes a quaternion of it, and assimp read it);
-pycollada would make a non-rigid matrix of it, so such axes are normalised in the text
-handed to it.
+its vertices are written. A ``<rotate>`` axis must be a unit vector: the specification
+turns about the axis (as OpenGL's glRotate, which it follows, normalises it) while
+Gazebo's loader (gz-math ``SetFromAxisAngle``) and pycollada put its raw components in
+the matrix, which then also scales and shears, so a map could match one reading and not
+the simulator's; such a file is refused. An axis within rounding of unit length
+(:data:`ROTATE_AXIS_TOLERANCE`, exporters write 7 digits) is normalised in the text handed
+to pycollada, so that every reading agrees.
 """
 
 from __future__ import annotations
@@ -23,12 +26,14 @@ from typing import NamedTuple
 from ..errors import MeshError
 from .assetxml import XmlSource, local_name, read_xml
 
-__all__ = ["MAX_DAE_BYTES", "MAX_DAE_INSTANCES", "CheckedCollada", "check_collada"]
+__all__ = ["MAX_DAE_BYTES", "MAX_DAE_INSTANCES", "ROTATE_AXIS_TOLERANCE", "CheckedCollada", "check_collada"]
 
 #: Largest Collada file read, bytes (its arrays are text, about 3x a binary STL).
 MAX_DAE_BYTES = 512 << 20
 #: Most mesh instances the scene graph may expand to.
 MAX_DAE_INSTANCES = 100_000
+#: Largest ``| |axis| - 1 |`` of a ``<rotate>`` axis read (normalised); beyond, the file is refused.
+ROTATE_AXIS_TOLERANCE = 1e-4
 #: Deepest node nesting, counting instanced nodes (the readers walk it recursively).
 _MAX_DAE_DEPTH = 64
 
@@ -81,7 +86,7 @@ def _rotate_values(text: str | None) -> list[float] | None:
 
 
 def _rotations_need_normalising(root, source: XmlSource, path: Path) -> bool:
-    """Whether some ``<rotate>`` axis is not a unit vector; refuse one of zero length (no rotation axis)."""
+    """Whether some ``<rotate>`` axis is a unit vector only to rounding; refuse one that is not one at all."""
     need = False
     for elem in root.iter():
         if local_name(elem.tag) != "rotate":
@@ -90,10 +95,16 @@ def _rotations_need_normalising(root, source: XmlSource, path: Path) -> bool:
         if values is None:
             continue  # pycollada refuses it with its own message
         norm = math.hypot(*values[:3])
-        if norm == 0.0:
-            if values[3] != 0.0:
-                raise source.error(elem, "rotate has a zero axis", path)
-            continue
+        if norm == 0.0 and values[3] == 0.0:
+            continue  # no rotation, however read
+        if abs(norm - 1.0) > ROTATE_AXIS_TOLERANCE:
+            axis = " ".join(f"{v:g}" for v in values[:3])
+            raise source.error(
+                elem,
+                f"rotate axis ({axis}) is not a unit vector (length {norm:.6g}): the COLLADA spec turns about it, "
+                "Gazebo and pycollada also scale by its length; write a unit axis",
+                path,
+            )
         need |= abs(norm - 1.0) > 1e-12
     return need
 
