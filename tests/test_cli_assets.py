@@ -147,6 +147,22 @@ def test_normal_axis_and_its_warning(tmp_path):
     assert data.attrs["build_normal_axis"] == "-y"
 
 
+def test_gate_on_a_stand_keeps_its_origin(tmp_path):
+    """A gate whose origin is its opening's centre, on a long stand: no centring warning (centring its bounding
+    box would move the map off the gate); the same asset standing on its foot (origin at the box's edge) warns."""
+    stand = trimesh.creation.box(extents=(0.1, 0.1, 2.5))
+    stand.apply_translation((0, 0, -1.05 - 1.25))
+    mesh = trimesh.util.concatenate([square_gate().to_trimesh(), stand])
+    mesh.export(tmp_path / "stand.stl")
+    r, data = _build(tmp_path, tmp_path / "stand.stl")
+    assert _warnings(r) == []
+    mesh.apply_translation((0, 0, 3.55))
+    mesh.export(tmp_path / "foot.stl")
+    r, _ = _build(tmp_path, tmp_path / "foot.stl", name="f.h5")
+    (warning,) = _warnings(r)
+    assert "far from the origin" in warning and "--center bbox" in warning
+
+
 def test_frame_options_are_recorded_and_inspected(tmp_path):
     path = _gate_file(tmp_path, "gate_cm.obj", scale=100.0, shift=(0, 0, 1.05))
     r, data = _build(tmp_path, path, "--units", "cm", "--center", "bbox")

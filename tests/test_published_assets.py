@@ -117,9 +117,14 @@ def test_lsy_drone_racing_gate_is_what_mujoco_compiles(lsy_gate):
 
 def test_lsy_drone_racing_gate_map(tmp_path, lsy_gate):
     pytest.importorskip("mujoco")
-    # opening normal +x already; the stand below puts the bounding box's centre off the origin (a warning)
+    # opening normal +x, origin at the opening's centre: the gate frame as it is (the stand below puts the
+    # bounding box's centre 0.5 m down, but the origin is well inside the box: no centring warning)
     stderr, data = _build(tmp_path, lsy_gate, "-0.2013,0.2,-0.5017,0.5,-1.4011,0.5")
-    assert "far from the origin" in stderr
+    assert "far from the origin" not in stderr, stderr
+    # its 1 mm panels touch face to face; the union keeps both faces of a contact (manifold3d's exact
+    # predicates do not merge touching solids), which the self-intersection check reports: distances outside
+    # are unaffected (the closed form below), signs come from the winding number
+    assert "intersects itself" in stderr
     _check_map(data, _mujoco_sdfs(lsy_gate))
 
 
@@ -148,9 +153,9 @@ def test_safe_control_gym_gate_map(tmp_path):
     path = DATA / "safe_control_gym" / "gate.urdf"
     sdfs = _yourdfpy_sdfs(path)
     assert len(sdfs) == 5
-    # the opening's normal is the URDF's y; the support below takes the bounding box off the origin
+    # the opening's normal is the URDF's y (origin at the opening's centre, the support below)
     stderr, data = _build(tmp_path, path, "-0.5013,0.5,-0.4017,0.4,-1.1011,0.4", "--normal-axis", "+y")
-    assert "far from the origin" in stderr
+    assert "warning" not in stderr, stderr
     # --normal-axis +y turns the asset about z by -90 degrees: x_gate = Rz(-pi/2) x_urdf
     rz = cf.rotation([0, 0, 1], -np.pi / 2)
     _check_map(data, [cf.posed(f, rz, (0, 0, 0)) for f in sdfs])

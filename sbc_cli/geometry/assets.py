@@ -16,7 +16,8 @@ box), and builds the obstacle:
 :func:`exact_slabs` computes such an obstacle's map; the surface stored with it (drawn,
 inflated) is the meshed union plus the primitives' circumscribed meshes. Warnings (one line
 each) flag an asset whose size, centre or thinnest axis does not look like a gate in the
-gate frame: wrong units, not centred, opening not along x.
+gate frame: wrong units, not centred (its origin at the edge of its bounding box or outside
+it, far from the box's centre), opening not along x.
 """
 
 from __future__ import annotations
@@ -266,12 +267,16 @@ def _sanity(bounds: np.ndarray, name: str) -> None:
         message = f"{name}: the asset is {size:.4g} m across, {than}: is it in metres? (scale, units)"
         warnings.warn(AssetWarning(message, ("scale", "units")), stacklevel=3)
     centre = bounds.mean(axis=1)
-    if np.linalg.norm(centre) > 0.25 * size:
+    # an origin well inside the box was put there (a gate on a stand has it at the opening's centre, as
+    # lsy_drone_racing's); one at the box's edge or outside is a model standing on the ground
+    margin = 0.1 * ext
+    origin_inside = bool(np.all((bounds[:, 0] + margin < 0) & (bounds[:, 1] - margin > 0)))
+    if np.linalg.norm(centre) > 0.25 * size and not origin_inside:
         c = ", ".join(f"{v:.3g}" for v in centre)
         warnings.warn(
             AssetWarning(
-                f"{name}: its bounding box is centred at ({c}) m, far from the origin, but the gate frame is "
-                "centred on the gate (center bbox)",
+                f"{name}: its bounding box is centred at ({c}) m, far from the origin (at its edge or outside it), "
+                "but the gate frame is centred on the gate (center bbox)",
                 ("center",),
             ),
             stacklevel=3,
