@@ -2,7 +2,9 @@
 
 Racing-gate assets in open drone simulators are URDFs of boxes. Every link's
 ``<collision>`` elements are placed by the chain of joint origins from the root link
-(joints at their zero position), walked without recursion and at most
+(joints at their zero position; ``rpy`` about the fixed axes X, Y, Z, ``R = Rz(yaw)
+Ry(pitch) Rx(roll)``, checked against yourdfpy in ``tests/test_urdf_yourdfpy.py``),
+walked without recursion and at most
 :data:`~.assetxml.MAX_TREE_DEPTH` joints deep. ``link`` reads one link and the links below
 it, in that link's frame. Mesh references (``filename``, relative to the URDF's folder,
 ``file://``, ``package://NAME/...`` through the package paths) are read only inside the
