@@ -17,7 +17,10 @@ What is read, as the SDFormat specification defines it:
   joint's to its child link), walked without recursion;
 * geometry ``box`` (``size``: edge lengths), ``sphere``, ``cylinder`` and ``capsule``
   (``radius``, ``length`` along z): exact primitives; ``ellipsoid`` (meshed); ``mesh``
-  (``uri``, ``scale``). ``<visual>`` elements are not collision geometry and are skipped.
+  (``uri``, ``scale``). ``<visual>`` elements are not collision geometry and are skipped:
+  the collision geometry is what the simulator's drone hits, and the visuals of gates are
+  often textured planes, banners or detail meshes without a solid (a model with only
+  visuals is refused, saying so).
 """
 
 from __future__ import annotations
