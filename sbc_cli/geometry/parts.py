@@ -252,8 +252,8 @@ def parts_from_file(path: Path, roots: AssetRoots | None = None) -> list:
     """The triangle parts (trimesh.Trimesh, in the file's frame, metres) of a trimesh-loadable file.
 
     Files the mesh references (textures, glTF buffers) are read only inside ``roots``
-    (default: the file's folder). A Collada file is checked first (:mod:`.collada`: its
-    non-unit ``<rotate>`` axes normalised) and scaled by its ``<unit meter>``.
+    (default: the file's folder). A Collada file is checked first (:mod:`.collada`: bounded,
+    its ``<rotate>`` axes unit vectors) and scaled by its ``<unit meter>``.
     """
     import trimesh
 
