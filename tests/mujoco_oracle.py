@@ -31,17 +31,31 @@ class MjSolid:
         self.contype, self.conaffinity, self.vertices = contype, conaffinity, vertices
 
 
-def mujoco_solids(path: Path) -> list[MjSolid]:
-    """Every geom of the compiled model, in world coordinates after ``mj_forward``."""
+def _in_subtree(model, body: int, root: int) -> bool:
+    while body != root and body != 0:
+        body = int(model.body_parentid[body])
+    return body == root
+
+
+def mujoco_solids(path: Path, body: str | None = None) -> list[MjSolid]:
+    """Every geom of the compiled model, in world coordinates after ``mj_forward`` (or, with ``body``, the
+    geoms of that body's subtree in the body's frame: ``xpos``/``xmat`` of the body undone)."""
     import mujoco
 
     model = mujoco.MjModel.from_xml_path(str(path))
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
+    root, origin, frame = 0, np.zeros(3), np.eye(3)
+    if body is not None:
+        root = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body)
+        origin, frame = data.xpos[root].copy(), data.xmat[root].reshape(3, 3).copy()
     out = []
     for i in range(model.ngeom):
+        if not _in_subtree(model, int(model.geom_bodyid[i]), root):
+            continue
         kind = _KINDS[int(model.geom_type[i])]
         pos, rot = data.geom_xpos[i].copy(), data.geom_xmat[i].reshape(3, 3).copy()
+        pos, rot = frame.T @ (pos - origin), frame.T @ rot
         vertices = None
         if kind == "mesh":
             k = int(model.geom_dataid[i])
@@ -146,14 +160,14 @@ def _check(s: MjSolid, part, tol: float) -> str | None:
     return None
 
 
-def assert_same_solids(path: Path, tol: float = 1e-9) -> None:
-    """sbc's parts of ``path`` are MuJoCo's colliding geoms, one to one."""
+def assert_same_solids(path: Path, tol: float = 1e-9, link: str | None = None) -> None:
+    """sbc's parts of ``path`` (of body ``link``, in its frame) are MuJoCo's colliding geoms, one to one."""
     from scipy.optimize import linear_sum_assignment
 
     from sbc_cli.geometry.formats import asset_parts
 
-    theirs = colliding(mujoco_solids(path))
-    mine = asset_parts(path).parts
+    theirs = colliding(mujoco_solids(path, body=link))
+    mine = asset_parts(path, link=link).parts
     assert len(mine) == len(theirs), f"sbc has {len(mine)} parts, MuJoCo {len(theirs)} colliding geoms"
     if not theirs:
         return

@@ -51,6 +51,20 @@ def _write(folder: Path, text: str, name: str = "m.xml") -> Path:
 
 def test_sample_mjcf_is_what_mujoco_compiles():
     assert_same_solids(REPO / "samples" / "gate_mjcf.xml")
+    assert_same_solids(REPO / "samples" / "gate_mjcf.xml", link="gate")  # in the body's own frame
+
+
+def test_link_is_the_bodys_frame_with_its_subtree(tmp_path):
+    path = _write(
+        tmp_path,
+        '<mujoco><worldbody><geom type="sphere" size="0.1"/>'
+        '<body name="a" pos="1 2 3" euler="10 20 30"><geom type="box" size="0.1 0.2 0.3" pos="0.5 0 0"/>'
+        '<frame pos="0 1 0" euler="0 90 0"><body name="b" pos="0 0 1" quat="1 1 0 0">'
+        '<geom type="capsule" size="0.1 0.4" euler="5 6 7"/></body></frame></body>'
+        '<body name="c" pos="5 5 5"><geom type="cylinder" size="0.1 0.2"/></body></worldbody></mujoco>',
+    )
+    for link in ("a", "b", "c"):
+        assert_same_solids(path, link=link)
 
 
 def test_fromto_frames_are_mujocos(tmp_path):
