@@ -128,6 +128,21 @@ def test_lsy_drone_racing_gate_map(tmp_path, lsy_gate):
     _check_map(data, _mujoco_sdfs(lsy_gate))
 
 
+def test_lsy_drone_racing_gate_without_collisions_is_refused(tmp_path, lsy_gate):
+    """lsy_drone_racing's gate_nocollision.xml is gate.xml with ``<default><geom contype="0" conaffinity="0"/>``
+    (its AIGP environment handles gate passage analytically): nothing in it collides, so there is nothing to map."""
+    from sbc_cli.errors import MeshError
+
+    text = lsy_gate.read_text().replace(
+        '<compiler angle="degree"/>', '<compiler angle="degree"/><default><geom contype="0" conaffinity="0"/></default>'
+    )
+    path = lsy_gate.with_name("gate_nocollision.xml")
+    path.write_text(text)
+    with pytest.raises(MeshError, match="its 17 geoms are visual only") as info:
+        asset_parts(path)
+    assert "gate_nocollision.xml" in str(info.value) and "\n" not in str(info.value)
+
+
 # ----------------------------------------------------------------------------- safe-control-gym (URDF)
 
 

@@ -102,7 +102,12 @@ def read_mjcf(root, xml: XmlSource, parts, link: str | None = None, model: str |
         parts.notes.append(f"{visual} visual-only geoms skipped")
     if not parts.parts:
         where = f"body {link!r}" if link else "the world"
-        extra = f" (its {visual} geoms are visual only: contype = conaffinity = 0)" if visual else ""
+        extra = (
+            f" (its {visual} geoms are visual only: contype = conaffinity = 0; map a file whose geoms collide, "
+            "e.g. the same gate with collisions, or give its geoms a non-zero contype)"
+            if visual
+            else ""
+        )
         raise MeshError(f"MJCF has no colliding geoms in {where}{extra}", source)
 
 
