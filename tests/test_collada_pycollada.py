@@ -18,6 +18,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 collada = pytest.importorskip("collada")
+# pycollada builds numpy.matrix objects (its own deprecation warning, not sbc's)
+pytestmark = pytest.mark.filterwarnings("ignore::PendingDeprecationWarning")
 
 from sbc_cli.geometry.formats import asset_parts  # noqa: E402
 

@@ -33,6 +33,8 @@ from sbc_cli.geometry.primitives import Primitive  # noqa: E402
 from sbc_cli.maps.format import read_map  # noqa: E402
 
 DATA = Path(__file__).resolve().parent / "data"
+# pycollada builds numpy.matrix objects (its own deprecation warning, not sbc's)
+pytestmark = pytest.mark.filterwarnings("ignore::PendingDeprecationWarning")
 #: float32 storage of distances of about 1 m
 STORED = 1e-6
 
