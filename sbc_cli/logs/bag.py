@@ -27,7 +27,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..errors import LogError
-from .scan import MAX_CHUNK_BYTES, MERGE_BYTES, MESSAGE_HEADER_BYTES, OP_MESSAGE, MessageBatch
+from .scan import MAX_CHUNK_BYTES, MERGE_BYTES, MessageBatch, message_batch
 from .types import ChannelInfo
 
 __all__ = [
@@ -53,17 +53,6 @@ _SPLIT_NAME = re.compile(r"^(?P<stem>.*)_(?P<index>[0-9]{1,9})$")
 _SQLITE_BATCH = 65536
 #: A message of a sqlite3 file larger than this is skipped (the bound of an MCAP chunk).
 MAX_MESSAGE_BYTES = MAX_CHUNK_BYTES
-# an MCAP message record's header (scan.MESSAGE_RECORD), packed
-_HEAD = np.dtype(
-    [
-        ("opcode", "u1"),
-        ("length", "<u8"),
-        ("channel", "<u2"),
-        ("sequence", "<u4"),
-        ("log_time", "<u8"),
-        ("publish_time", "<u8"),
-    ]
-)
 # typestores of the distributions a rosbag2 metadata.yaml names (``ros_distro``, Iron and later)
 _DISTROS = ("foxy", "galactic", "humble", "iron", "jazzy", "kilted")
 
@@ -473,33 +462,8 @@ class Sqlite3Scan:
         sequence = np.empty(n, np.int64)
         sequence[order] = rank + self._sequence[sorted_channel]
         np.add.at(self._sequence, channel, 1)
-        # the records: a 31-byte header (opcode, length, channel, sequence, log and publish time), the payload
-        rec_len = lengths + MESSAGE_HEADER_BYTES
-        rec_start = np.zeros(n, np.int64)
-        np.cumsum(rec_len[:-1], out=rec_start[1:])
-        head = np.zeros(n, _HEAD)
-        head["opcode"], head["length"], head["channel"] = OP_MESSAGE, rec_len - 9, channel
-        head["sequence"], head["log_time"], head["publish_time"] = sequence, log_time, log_time
-        heads = head.tobytes()
-        parts: list = [None] * (2 * n)
-        parts[0::2] = [
-            heads[i : i + MESSAGE_HEADER_BYTES] for i in range(0, n * MESSAGE_HEADER_BYTES, MESSAGE_HEADER_BYTES)
-        ]
-        parts[1::2] = payloads
-        data = b"".join(parts)
         self.messages += n
-        return MessageBatch(
-            data,
-            np.frombuffer(data, dtype=np.uint8),
-            channel,
-            log_time,
-            log_time.copy(),
-            sequence,
-            rec_start + MESSAGE_HEADER_BYTES,
-            rec_start + rec_len,
-            rec_start,
-            rec_len,
-        )
+        return message_batch(channel, log_time, log_time.copy(), sequence, payloads, lengths)
 
 
 def _typestore(bag: dict | None):

@@ -60,6 +60,7 @@ __all__ = [
     "chunk_records",
     "first_seen",
     "inflate",
+    "message_batch",
     "memory_errors_named",
     "report_problems",
     "summary_message_counts",
@@ -79,6 +80,17 @@ RECORD_HEAD = struct.Struct("<BQ")
 MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log, publish
 MESSAGE_HEADER_BYTES = MESSAGE_RECORD.size  # 31: a message record before its payload
+# MESSAGE_RECORD as a numpy record (packed), to write the headers of many records at once
+_MESSAGE_HEAD = np.dtype(
+    [
+        ("opcode", "u1"),
+        ("length", "<u8"),
+        ("channel", "<u2"),
+        ("sequence", "<u4"),
+        ("log_time", "<u8"),
+        ("publish_time", "<u8"),
+    ]
+)
 
 #: Batches of consecutive messages are merged up to this many bytes (the per-batch work is Python).
 MERGE_BYTES = 4 << 20
@@ -263,6 +275,40 @@ class MessageBatch:
         return int(self.rec_start[-1] + self.rec_len[-1]) == size and self.contiguous()
 
 
+def message_batch(channel, log_time, publish_time, sequence, payloads: list, lengths=None) -> MessageBatch:
+    """A :class:`MessageBatch` of new MCAP message records in one buffer: message ``i`` on channel
+    ``channel[i]`` with ``payloads[i]`` (the fields and ``lengths``, the payloads' sizes, (n,) int64;
+    log times within int64)."""
+    n = len(payloads)
+    if lengths is None:
+        lengths = np.fromiter(map(len, payloads), np.int64, n)
+    rec_len = lengths + MESSAGE_HEADER_BYTES
+    rec_start = np.zeros(n, np.int64)
+    np.cumsum(rec_len[:-1], out=rec_start[1:])
+    head = np.zeros(n, _MESSAGE_HEAD)
+    head["opcode"], head["length"], head["channel"] = OP_MESSAGE, rec_len - 9, channel
+    head["sequence"], head["log_time"], head["publish_time"] = sequence, log_time, publish_time
+    heads = head.tobytes()
+    parts: list = [None] * (2 * n)
+    parts[0::2] = [
+        heads[i : i + MESSAGE_HEADER_BYTES] for i in range(0, n * MESSAGE_HEADER_BYTES, MESSAGE_HEADER_BYTES)
+    ]
+    parts[1::2] = payloads
+    data = b"".join(parts)
+    return MessageBatch(
+        data,
+        np.frombuffer(data, dtype=np.uint8),
+        channel,
+        log_time,
+        publish_time,
+        sequence,
+        rec_start + MESSAGE_HEADER_BYTES,
+        rec_start + rec_len,
+        rec_start,
+        rec_len,
+    )
+
+
 def first_seen(ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The distinct values of ``ids`` (n,) (channel ids, < 65536) in the order they first
     appear, and where: what ``np.unique(ids, return_index=True)`` sorted by index gives,
@@ -358,9 +404,12 @@ class Scan:
     Parameters
     ----------
     path : Path
+        The file (what errors and warnings name).
     fast : bool
         Scan chunks into :class:`MessageBatch` arrays with the compiled record kernel;
         False: every message as a tuple (the reference the tests compare with).
+    data_path : Path, optional
+        The bytes read, when not ``path``'s: a decompressed copy of it (:mod:`.compression`).
 
     Attributes
     ----------
@@ -382,8 +431,9 @@ class Scan:
         Messages skipped for a log time past int64 nanoseconds (``>= 2**63``).
     """
 
-    def __init__(self, path: Path, *, fast: bool = True):
+    def __init__(self, path: Path, *, fast: bool = True, data_path: Path | None = None):
         self.path = Path(path)
+        self.data_path = self.path if data_path is None else Path(data_path)
         self.fast = fast
         self.size = 0
         self.profile = self.library = ""
@@ -467,7 +517,7 @@ class Scan:
         objects, for :meth:`_file`. Metadata and the header are kept here."""
         path = self.path
         try:
-            f = open(path, "rb")
+            f = open(self.data_path, "rb")
         except OSError as exc:
             raise LogError(f"cannot open: {exc.strerror or exc}", path) from exc
         with f:
