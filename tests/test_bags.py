@@ -219,7 +219,7 @@ def test_missing_file_is_refused(tmp_path):
     "changes, match",
     [
         ({"storage_identifier": "rosbag_v2"}, "storage_identifier 'rosbag_v2' is not read"),
-        ({"compression_format": "zstd", "compression_mode": "FILE"}, "compressed bag"),
+        ({"compression_format": "lz4", "compression_mode": "FILE"}, "compression_format 'lz4' is not read"),
         ({"relative_file_paths": []}, "non-empty list"),
         ({"relative_file_paths": "b.mcap"}, "non-empty list"),
         ({"relative_file_paths": ["b.mcap", "b.mcap"]}, "twice"),

@@ -50,7 +50,7 @@ def inspect_map(path: str | Path) -> dict:
 
 
 def inspect_path(path: str | Path, *, verbose: bool = False) -> dict:
-    """Inspect a map (.h5) or a flight log (.mcap, .db3, a rosbag2 folder or its metadata.yaml).
+    """Inspect a map (.h5) or a flight log (.mcap, .db3, .mcap.zstd, .db3.zstd, a rosbag2 folder or its metadata.yaml).
 
     A log's dict gets ``suggested_command`` (the ``sbc replay`` command line for the topics and
     frames recognised) and ``missing`` (what it lacks, with the flag that gives it). Without
@@ -61,7 +61,7 @@ def inspect_path(path: str | Path, *, verbose: bool = False) -> dict:
     suffix = path.suffix.lower()
     if suffix in (".h5", ".hdf5"):
         return inspect_map(path)
-    if path.is_dir() or suffix in (".mcap", ".db3", ".yaml", ".yml"):
+    if path.is_dir() or suffix in (".mcap", ".db3", ".yaml", ".yml", ".zstd", ".zst", ".lz4"):
         from ..logs import inspect_log
 
         info = {"kind": "log", **inspect_log(path)}

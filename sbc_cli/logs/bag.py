@@ -1,4 +1,5 @@
-"""What a user may give as a log: a rosbag2 folder, its ``metadata.yaml``, one ``.mcap`` or one ``.db3``.
+"""What a user may give as a log: a rosbag2 folder, its ``metadata.yaml``, one ``.mcap`` or one ``.db3``
+(or one ``.mcap.zstd`` / ``.db3.zstd``).
 
 :func:`resolve_log` turns the path into a :class:`LogSource`: the storage files to read, in
 order, as ONE log (a split bag ``x_0.mcap``, ``x_1.mcap``, ... continues from file to file).
@@ -11,6 +12,12 @@ so that the reader, the copier and ``inspect_log`` read both storages the same w
 A folder without ``metadata.yaml`` is read when its files are one log without it: a single
 ``.mcap`` / ``.db3``, or the files of one split bag (``<name>_<n>.<ext>``, all with one name),
 in the order of ``n``; anything else is refused (``ros2 bag reindex`` writes a metadata.yaml).
+
+A compressed bag (``ros2 bag record --compression-mode file|message``, see :mod:`.compression`)
+is read as its uncompressed twin: in FILE mode each ``.zstd`` storage file is decompressed into a
+private temporary file while it is read (:func:`scans`), in MESSAGE mode each payload as it is
+scanned. A ``.mcap.zstd`` / ``.db3.zstd`` given alone is a FILE-mode file; a ``.mcap`` / ``.db3``
+given alone is message-compressed when the metadata.yaml beside it lists it and says so.
 
 Everything here is untrusted: ``metadata.yaml`` is size-limited and parsed with
 ``yaml.safe_load``; the files it lists must be inside the folder (no ``..``, no absolute path)
@@ -27,6 +34,15 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..errors import LogError
+from .compression import (
+    ZSTD_MAGIC,
+    MessageDecompressing,
+    compression_mode,
+    decompressed_copy,
+    decompressed_head,
+    is_zstd,
+    plain_name,
+)
 from .scan import MAX_CHUNK_BYTES, MERGE_BYTES, MessageBatch, message_batch
 from .types import ChannelInfo
 
@@ -47,6 +63,7 @@ MAX_METADATA_BYTES = 8 << 20
 #: Storage files of one bag (rosbag2 splits at a size or a duration: thousands is already absurd).
 MAX_BAG_FILES = 10_000
 _SQLITE_MAGIC = b"SQLite format 3\x00"
+_LZ4_MAGIC = b"\x04\x22\x4d\x18"  # an lz4 frame
 _SUFFIX = {"mcap": ".mcap", "sqlite3": ".db3"}
 _SPLIT_NAME = re.compile(r"^(?P<stem>.*)_(?P<index>[0-9]{1,9})$")
 # messages per batch of a sqlite3 file (and at most MERGE_BYTES of them, as a Scan's batches)
@@ -70,31 +87,61 @@ class LogSource(NamedTuple):
         ``"mcap"`` or ``"sqlite3"``.
     bag : dict or None
         ``rosbag2_bagfile_information`` of the metadata.yaml (None: none was read).
+    compression : str
+        ``""`` (none), ``"file"`` (files that are zstd are decompressed to be read) or ``"message"``
+        (each payload is a zstd frame).
     """
 
     path: Path
     files: tuple[Path, ...]
     storage: str
     bag: dict | None = None
+    compression: str = ""
 
     def label(self, file: Path) -> str:
         """How a message names ``file`` of this log: its name when the log has several files, else ''."""
         return file.name if len(self.files) > 1 else ""
 
 
-def _storage_of_file(path: Path) -> str:
-    """``"sqlite3"`` for a SQLite file (.db3, or its magic bytes), else ``"mcap"`` (the scan checks the magic)."""
+def _single_file(path: Path) -> LogSource:
+    """One storage file: ``"sqlite3"`` for a SQLite file (.db3, or its magic bytes), else ``"mcap"`` (the
+    scan checks the magic); a zstd file (FILE mode) by what it decompresses to, else by its name."""
     name = path.name.lower()
-    if name.endswith((".mcap.zstd", ".db3.zstd", ".mcap.lz4", ".db3.lz4")):
-        raise LogError("a file-compressed rosbag2 file is not read: decompress it first (zstd -d FILE)", path)
-    if name.endswith(".db3"):
-        return "sqlite3"
     try:
         with open(path, "rb") as f:
             head = f.read(len(_SQLITE_MAGIC))
     except OSError as exc:
         raise LogError(f"cannot open: {exc.strerror or exc}", path) from exc
-    return "sqlite3" if head == _SQLITE_MAGIC else "mcap"
+    if head.startswith(_LZ4_MAGIC) or name.endswith(".lz4"):
+        raise LogError(
+            "an lz4-compressed file is not read (rosbag2 compresses with zstd): decompress it (lz4 -d)", path
+        )
+    if head.startswith(ZSTD_MAGIC) or plain_name(path) != path.name:
+        inner = decompressed_head(path, len(_SQLITE_MAGIC))
+        sqlite = inner == _SQLITE_MAGIC or (not inner and plain_name(path).lower().endswith(".db3"))
+        return LogSource(path, (path,), "sqlite3" if sqlite else "mcap", compression="file")
+    storage = "sqlite3" if name.endswith(".db3") or head == _SQLITE_MAGIC else "mcap"
+    return LogSource(path, (path,), storage, compression=_compression_beside(path))
+
+
+def _compression_beside(path: Path) -> str:
+    """``"message"`` when the metadata.yaml beside a storage file lists it and says MESSAGE (its
+    payloads are zstd frames), else ``""``; a metadata.yaml that cannot be read says nothing."""
+    meta = path.parent / "metadata.yaml"
+    if not meta.is_file():
+        return ""
+    try:
+        info = _load_metadata(meta)
+    except LogError:
+        return ""
+    rel = info.get("relative_file_paths")
+    names = (
+        {PurePosixPath(p.replace("\\", "/")).name for p in rel if isinstance(p, str)} if isinstance(rel, list) else ()
+    )
+    if path.name not in names:
+        return ""
+    mode = compression_mode(info, meta)
+    return mode if mode == "message" else ""
 
 
 def resolve_log(path: str | Path) -> LogSource:
@@ -118,7 +165,7 @@ def resolve_log(path: str | Path) -> LogSource:
         return _from_metadata(path, path)
     if not path.exists():
         raise LogError("cannot open: No such file or directory", path)
-    return LogSource(path, (path,), _storage_of_file(path))
+    return _single_file(path)
 
 
 def _from_folder(folder: Path) -> LogSource:
@@ -126,32 +173,39 @@ def _from_folder(folder: Path) -> LogSource:
         entries = sorted(p for p in folder.iterdir() if p.is_file())
     except OSError as exc:
         raise LogError(f"cannot list the folder: {exc.strerror or exc}", folder) from exc
-    found = {s: [p for p in entries if p.suffix.lower() == suffix] for s, suffix in _SUFFIX.items()}
-    kinds = [s for s, files in found.items() if files]
+    found = {
+        (s, zstd): [p for p in entries if p.name.lower().endswith(suffix + zstd) and len(p.name) > len(suffix + zstd)]
+        for s, suffix in _SUFFIX.items()
+        for zstd in ("", ".zstd")
+    }
+    kinds = [k for k, files in found.items() if files]
     if not kinds:
         raise LogError("not a rosbag2 folder: no metadata.yaml and no .mcap or .db3 file in it", folder)
     if len(kinds) > 1:
-        raise LogError("no metadata.yaml, and both .mcap and .db3 files: give one file or a metadata.yaml", folder)
-    storage = kinds[0]
-    files = found[storage]
+        names = " and ".join(f"{_SUFFIX[s]}{z}" for s, z in kinds)
+        raise LogError(f"no metadata.yaml, and both {names} files: give one file or a metadata.yaml", folder)
+    storage, zstd = kinds[0]
+    files = found[storage, zstd]
+    compression = "file" if zstd else ""
     if len(files) == 1:
-        return LogSource(folder, (files[0],), storage)
+        return LogSource(folder, (files[0],), storage, compression=compression)
     # the files of one split bag: <stem>_<n>.<ext>, one stem, read in the order of n
-    matches = [_SPLIT_NAME.match(p.stem) for p in files]
+    matches = [_SPLIT_NAME.match(p.name[: -len(_SUFFIX[storage] + zstd)]) for p in files]
     stems = {m["stem"] for m in matches if m is not None}
     indexes = [int(m["index"]) for m in matches if m is not None]
     if None in matches or len(stems) != 1 or len(set(indexes)) != len(files):
         names = ", ".join(p.name for p in files[:4]) + (", ..." if len(files) > 4 else "")
+        ext = _SUFFIX[storage] + zstd
         raise LogError(
-            f"no metadata.yaml, and {len(files)} {_SUFFIX[storage]} files ({names}) that are not the parts of one "
-            f"split bag (<name>_0{_SUFFIX[storage]}, <name>_1{_SUFFIX[storage]}, ...): give one file, or write a "
+            f"no metadata.yaml, and {len(files)} {ext} files ({names}) that are not the parts of one "
+            f"split bag (<name>_0{ext}, <name>_1{ext}, ...): give one file, or write a "
             "metadata.yaml (ros2 bag reindex)",
             folder,
         )
     if len(files) > MAX_BAG_FILES:
         raise LogError(f"{len(files)} storage files (limit {MAX_BAG_FILES})", folder)
     ordered = tuple(p for _, p in sorted(zip(indexes, files)))
-    return LogSource(folder, ordered, storage)
+    return LogSource(folder, ordered, storage, compression=compression)
 
 
 def _load_metadata(meta: Path) -> dict:
@@ -188,13 +242,7 @@ def _from_metadata(given: Path, meta: Path) -> LogSource:
             f"storage_identifier {storage!r} is not read (expected 'mcap' or 'sqlite3'; ros2 bag convert changes it)",
             meta,
         )
-    fmt, mode = info.get("compression_format") or "", str(info.get("compression_mode") or "").upper()
-    if fmt and mode not in ("", "NONE"):
-        raise LogError(
-            f"a compressed bag (compression_format {fmt!r}, compression_mode {mode!r}) is not read: "
-            "decompress it first (ros2 bag convert)",
-            meta,
-        )
+    compression = compression_mode(info, meta)
     rel = info.get("relative_file_paths")
     if not isinstance(rel, list) or not rel or not all(isinstance(p, str) and p for p in rel):
         raise LogError("relative_file_paths must be a non-empty list of file names", meta)
@@ -203,13 +251,13 @@ def _from_metadata(given: Path, meta: Path) -> LogSource:
     root = folder.resolve()
     files: list[Path] = []
     for name in rel:
-        files.append(_bag_file(root, folder, name, storage, meta))
+        files.append(_bag_file(root, folder, name, storage, meta, compression))
     if len(set(files)) != len(files):
         raise LogError("relative_file_paths lists a file twice", meta)
-    return LogSource(given, tuple(files), storage, info)
+    return LogSource(given, tuple(files), storage, info, compression)
 
 
-def _bag_file(root: Path, folder: Path, name: str, storage: str, meta: Path) -> Path:
+def _bag_file(root: Path, folder: Path, name: str, storage: str, meta: Path, compression: str = "") -> Path:
     """The file ``name`` of relative_file_paths, checked to be a file of the bag folder."""
     pure = PurePosixPath(name.replace("\\", "/"))
     if pure.is_absolute() or re.match(r"^[A-Za-z]:", name) or ".." in pure.parts or "\x00" in name:
@@ -223,8 +271,11 @@ def _bag_file(root: Path, folder: Path, name: str, storage: str, meta: Path) -> 
             resolved = path.resolve()
             if resolved != root and root not in resolved.parents:  # a link out of the folder
                 raise LogError(f"relative_file_paths lists {name!r}, which leads outside the bag folder: refused", meta)
-            if path.suffix.lower() != _SUFFIX[storage]:
-                raise LogError(f"relative_file_paths lists {name!r}, not a {_SUFFIX[storage]} file ({storage})", meta)
+            # FILE mode: <file>.zstd (or a file rosbag2 left uncompressed)
+            plain = plain_name(path) if compression == "file" else path.name
+            if not plain.lower().endswith(_SUFFIX[storage]) or len(plain) == len(_SUFFIX[storage]):
+                what = f"{_SUFFIX[storage]} or {_SUFFIX[storage]}.zstd" if compression == "file" else _SUFFIX[storage]
+                raise LogError(f"relative_file_paths lists {name!r}, not a {what} file ({storage})", meta)
             return path
     raise LogError(f"relative_file_paths lists {name!r}, which is missing from the bag folder", meta)
 
@@ -243,28 +294,41 @@ def log_files(path: str | Path) -> tuple[Path, ...]:
 
 
 def log_name(path: str | Path) -> str:
-    """What outputs named after a log start with: a bag's folder name, else the file's stem."""
+    """What outputs named after a log start with: a bag's folder name, else the file's stem (without
+    a compression suffix: ``x.mcap.zstd`` -> ``x``)."""
     path = Path(path)
     if path.is_dir():
         return path.resolve().name
     if path.name.lower() in ("metadata.yaml", "metadata.yml"):
         return path.resolve().parent.name
-    return path.stem
+    return Path(plain_name(path)).stem
 
 
-def open_scan(file: Path, storage: str, *, fast: bool = True, bag: dict | None = None):
-    """A scan of one storage file: :class:`.scan.Scan` (MCAP) or :class:`Sqlite3Scan`."""
+def open_scan(file: Path, storage: str, *, fast: bool = True, bag: dict | None = None, data_path: Path | None = None):
+    """A scan of one storage file: :class:`.scan.Scan` (MCAP) or :class:`Sqlite3Scan` (``data_path``:
+    the bytes read, a decompressed copy of ``file``, which the errors name)."""
     if storage == "sqlite3":
-        return Sqlite3Scan(file, bag=bag, fast=fast)
+        return Sqlite3Scan(file, bag=bag, fast=fast, data_path=data_path)
     from .scan import Scan
 
-    return Scan(file, fast=fast)
+    return Scan(file, fast=fast, data_path=data_path)
 
 
 def scans(source: LogSource, *, fast: bool = True) -> Iterator[tuple[Path, Any]]:
-    """(file, scan) of each storage file of ``source``, in order (each opened when reached)."""
+    """(file, scan) of each storage file of ``source``, in order (each opened when reached).
+
+    A compressed file (FILE mode) is read from a decompressed temporary copy, removed when the
+    next file is reached or the iteration ends (or is abandoned); MESSAGE mode: the scan's
+    payloads are decompressed (:class:`.compression.MessageDecompressing`).
+    """
     for file in source.files:
-        yield file, open_scan(file, source.storage, fast=fast, bag=source.bag)
+        if source.compression == "file" and (is_zstd(file) or plain_name(file) != file.name):
+            with decompressed_copy(file) as copy:
+                yield file, open_scan(file, source.storage, fast=fast, bag=source.bag, data_path=copy)
+        elif source.compression == "message":
+            yield file, MessageDecompressing(open_scan(file, source.storage, fast=fast, bag=source.bag))
+        else:
+            yield file, open_scan(file, source.storage, fast=fast, bag=source.bag)
 
 
 class _Record(NamedTuple):
@@ -293,8 +357,9 @@ class Sqlite3Scan:
     reference path, as :class:`.scan.Scan`'s).
     """
 
-    def __init__(self, path: Path, *, bag: dict | None = None, fast: bool = True):
+    def __init__(self, path: Path, *, bag: dict | None = None, fast: bool = True, data_path: Path | None = None):
         self.path = Path(path)
+        self.data_path = self.path if data_path is None else Path(data_path)
         self.fast = fast
         self.size = 0
         self.profile = "ros2"
@@ -331,14 +396,14 @@ class Sqlite3Scan:
         from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
 
         try:
-            self.size = self.path.stat().st_size
+            self.size = self.data_path.stat().st_size
         except OSError as exc:
             raise LogError(f"cannot open: {exc.strerror or exc}", self.path) from exc
-        reader = Sqlite3Reader(self.path)
+        reader = Sqlite3Reader(self.data_path)
         try:
             reader.open()
         except ReaderError as exc:
-            why = str(exc).replace(str(self.path), "").replace("  ", " ").strip(" :")
+            why = str(exc).replace(str(self.data_path), "").replace("  ", " ").strip(" :")
             raise LogError(f"not a readable rosbag2 sqlite3 file ({why})", self.path) from exc
         except Exception as exc:  # noqa: BLE001 - a damaged file, whatever the driver raises
             raise LogError(f"not a readable rosbag2 sqlite3 file ({type(exc).__name__}: {exc})", self.path) from exc

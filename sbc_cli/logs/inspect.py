@@ -139,8 +139,10 @@ def inspect_log(path: str | Path, *, fast: bool = True) -> dict:
         (sorted message encodings), ``channels`` (one dict per channel: ``topic``,
         ``schema``, ``schema_encoding``, ``message_encoding``, ``message_count``,
         ``start_time_ns``, ``end_time_ns``; the same channel in several files of a bag is
-        one), ``metadata`` and ``warnings``; for a bag also ``storage``, ``files`` and
-        ``bag`` (the rosbag2 metadata, None without a metadata.yaml); ``tf_frames`` (one
+        one), ``metadata`` and ``warnings``; for a bag (or a compressed file) also ``storage``, ``files``,
+        ``bag`` (the rosbag2 metadata, None without a metadata.yaml), ``compression_mode`` (``none``,
+        ``file`` or ``message``), ``compression_format`` (``zstd`` or '') and, in FILE mode,
+        ``compressed_bytes`` (the files' size; ``size_bytes`` is what they decompress to); ``tf_frames`` (one
         dict per TF edge: ``parent``, ``child``, ``static``, ``topic``, ``count``,
         ``rate_hz`` by log time) and ``replay`` (:func:`suggest_replay`); ``attachments`` (how
         many attachment records, never read) and ``attachment_bytes`` (their length).
@@ -259,11 +261,16 @@ def inspect_log(path: str | Path, *, fast: bool = True) -> dict:
         "metadata": metadata,
         "warnings": problems,
     }
-    if source.bag is not None or source.path.is_dir():
+    if source.bag is not None or source.path.is_dir() or source.compression:
         out["storage"] = source.storage
         base = source.path if source.path.is_dir() else source.path.parent
         out["files"] = [os.path.relpath(f, base) for f in source.files]
         out["bag"] = source.bag
+        # as rosbag2's metadata.yaml names them; size_bytes is then what the files decompress to
+        out["compression_mode"] = source.compression or "none"
+        out["compression_format"] = "zstd" if source.compression else ""
+        if source.compression == "file":
+            out["compressed_bytes"] = sum(f.stat().st_size for f in source.files)
     tf_frames = frames.table()
     out["tf_frames"] = tf_frames
     out["replay"] = suggest_replay(channels, tf_frames)
