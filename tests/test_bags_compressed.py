@@ -260,11 +260,16 @@ def test_a_lone_file_of_a_message_compressed_bag_is_read_through_its_metadata(tm
     plain = read(write_bag(tmp_path / "plain"))
     packed = write_bag(tmp_path / "packed", "mcap", "MESSAGE")
     same_log(read(storage_file(packed)), plain)
-    # without the metadata.yaml beside it nothing says its payloads are zstd: they are not decoded
+    # without the metadata.yaml beside it nothing says its payloads are zstd: not decoded, and the error says why
     lone = tmp_path / "lone.mcap"
     shutil.copy(storage_file(packed), lone)
-    with pytest.raises(LogError):
+    with pytest.raises(LogError, match="a zstd frame .a message-compressed bag: give its folder or metadata.yaml"):
         read(lone)
+    # a FILE-mode bag's file decompressed by hand beside its metadata.yaml is a plain file
+    folder = write_bag(tmp_path / "by-hand", "mcap", "FILE")
+    zipped = storage_file(folder)
+    (folder / "by-hand.mcap").write_bytes(zstandard.ZstdDecompressor().stream_reader(zipped.read_bytes()).read())
+    same_log(read(folder / "by-hand.mcap"), plain)
 
 
 def test_folder_without_metadata_and_split_bag(tmp_path, private_tmp):

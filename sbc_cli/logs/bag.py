@@ -138,10 +138,10 @@ def _compression_beside(path: Path) -> str:
     names = (
         {PurePosixPath(p.replace("\\", "/")).name for p in rel if isinstance(p, str)} if isinstance(rel, list) else ()
     )
-    if path.name not in names:
-        return ""
-    mode = compression_mode(info, meta)
-    return mode if mode == "message" else ""
+    mode = info.get("compression_mode")
+    if path.name not in names or not isinstance(mode, str) or mode.strip().lower() != "message":
+        return ""  # a FILE-mode bag's file given alone is one decompressed by hand
+    return compression_mode(info, meta)  # its format checked
 
 
 def resolve_log(path: str | Path) -> LogSource:

@@ -39,6 +39,7 @@ from ..errors import InputError, LogError
 from ..frames import usable_quaternions
 from .bag import LogSource, resolve_log, scans
 from .columns import cdr_rows, cdr_stamps, cdr_standard, json_fields, json_rows
+from .compression import ZSTD_MAGIC
 from .decoders import Decoders as _Decoders
 from .rows import (
     MULTI_ROW_TYPES,
@@ -400,6 +401,8 @@ class _LogReader:
         except MemoryError:
             raise
         except Exception as exc:  # noqa: BLE001 - a broken payload, whatever the decoder says
+            if data[:4] == ZSTD_MAGIC:  # the file of a message-compressed bag, read without its metadata.yaml
+                return None, None, "a zstd frame (a message-compressed bag: give its folder or metadata.yaml)", None
             return None, None, f"malformed message (cannot decode: {exc!r})", None
         try:
             new, frame = route.row(payload)
