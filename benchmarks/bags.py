@@ -1,6 +1,7 @@
-"""Benchmark of reading ROS 2 bags: ``read_log`` of one recording stored four ways.
+"""Benchmark of reading ROS 2 bags: ``read_log`` of one recording stored four ways (eight with the
+compressed ones).
 
-Run: ``.venv/bin/python benchmarks/bags.py [--steps 100000] [--repeat 3]``
+Run: ``.venv/bin/python benchmarks/bags.py [--steps 100000] [--repeat 3] [--no-compressed]``
 
 One recording (20 Hz: per step a PoseStamped pose, a PoseStamped gate estimate, a
 TwistStamped command and a TFMessage; ``/tf_static`` once), written by ``rosbags``' Writer
@@ -12,6 +13,11 @@ second ``.mcap`` continues the first, one metadata.yaml); a folder with sqlite3 
 The peer is the single ``.mcap`` (the compiled column reader); the ``.db3`` is read message by
 message (rosbags' sqlite3 reader and the reference row reader), so its ratio is what the
 per-message path costs.
+
+Then (unless ``--no-compressed``) the mcap and the sqlite3 folders again, compressed as ``ros2 bag
+record --compression-format zstd`` does (rosbags' ``set_compression``): ``--compression-mode file``
+(the storage file as one ``.zstd``, decompressed into a temporary copy to be read) and
+``--compression-mode message`` (every payload a zstd frame, decompressed as it is scanned).
 """
 
 from __future__ import annotations
@@ -30,8 +36,8 @@ T0 = 1_700_000_000 * 10**9
 DT = 50_000_000
 
 
-def _write(folder: Path, storage: str, start: int, stop: int) -> Path:
-    from rosbags.rosbag2 import StoragePlugin, Writer
+def _write(folder: Path, storage: str, start: int, stop: int, mode: str | None = None) -> Path:
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
@@ -54,7 +60,10 @@ def _write(folder: Path, storage: str, start: int, stop: int) -> Path:
         )
 
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-    with Writer(folder, version=9, storage_plugin=plugin) as w:
+    w = Writer(folder, version=9, storage_plugin=plugin)
+    if mode is not None:
+        w.set_compression(CompressionMode[mode], CompressionFormat.ZSTD)
+    with w:
         c = {
             name: w.add_connection(topic, typ, typestore=ts)
             for name, topic, typ in [
@@ -115,6 +124,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=100_000)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--no-compressed", action="store_true", help="only the four uncompressed logs")
     args = ap.parse_args()
     from sbc_cli.logs import read_log
 
@@ -127,7 +137,15 @@ def main() -> None:
             ".db3 bag folder": _write(tmp / "db3", "sqlite3", 0, args.steps),
         }
         logs = {"single .mcap (peer)": tmp / "mcap" / "mcap.mcap", **logs}
-        print(f"wrote {args.steps} steps ({4 * args.steps + 1} messages) 4 ways in {time.perf_counter() - t:.1f} s")
+        if not args.no_compressed:
+            for mode in ("FILE", "MESSAGE"):
+                for storage, name in (("mcap", "mcap"), ("sqlite3", ".db3")):
+                    folder = tmp / f"{storage}-{mode.lower()}"
+                    logs[f"{name} {mode.lower()} zstd"] = _write(folder, storage, 0, args.steps, mode)
+        print(
+            f"wrote {args.steps} steps ({4 * args.steps + 1} messages) {len(logs)} ways "
+            f"in {time.perf_counter() - t:.1f} s"
+        )
         read_log(logs["single .mcap (peer)"])  # warm-up: numba's cache
         best = {}
         for name, path in logs.items():
