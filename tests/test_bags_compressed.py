@@ -19,6 +19,8 @@ import numpy as np
 import pytest
 import yaml
 import zstandard
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from ros_bags_tf import odometry, pose_stamped, tf_message, twist_stamped, typestore
 from typer.testing import CliRunner
 
@@ -388,12 +390,14 @@ def test_damaged_and_truncated_files_are_errors(tmp_path, private_tmp, storage):
         "corrupt": (bytes(corrupt), "not a valid zstd file"),
         "not zstd": (b"hello, world" * 100, "not a valid zstd file"),
         "trailing junk": (packed + b"junk" * 10, "not a valid zstd file"),
+        # it decompresses, to something that is not a storage file
+        "not a bag inside": (zstandard.ZstdCompressor().compress(b"SQLite format 3\x00" + bytes(500)), "not"),
     }
     for name, (data, match) in cases.items():
         target.write_bytes(data)
         with pytest.raises(LogError, match=match) as err:
             read(bag)
-        assert err.value.path == target, name
+        assert err.value.path == target and "sbc-bag-" not in str(err.value), name
         one_line_error(run("inspect", bag), target.name)
         assert leftovers(private_tmp) == [], name
 
@@ -485,3 +489,54 @@ def test_batches_are_cut_and_rebuilt_exactly(tmp_path, monkeypatch):
         ]
         assert got == want, merge
         same_log(read(packed), read(plain))
+
+
+class _Channel:
+    topic = "/t"
+
+
+class _FakeScan:
+    """The scan API :class:`compression.MessageDecompressing` wraps: given batches, a path, channels."""
+
+    def __init__(self, path: Path, batches: list):
+        self.path, self._batches, self.channels = path, batches, {1: _Channel(), 2: _Channel()}
+
+    def batches(self):
+        yield from self._batches
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    payloads=st.lists(st.binary(max_size=300), min_size=1, max_size=40),
+    merge=st.integers(1, 2000),
+    cut=st.integers(0, 40),
+    fast=st.booleans(),
+)
+def test_rebuilt_batches_hold_the_decompressed_messages_and_their_fields(tmp_path_factory, payloads, merge, cut, fast):
+    """Any payloads, any batch cut: the messages out are the messages in, decompressed, fields unchanged."""
+    from sbc_cli.logs.scan import MessageBatch, message_batch
+
+    path = tmp_path_factory.mktemp("fake") / "f.mcap"
+    path.write_bytes(bytes(1 << 16))
+    frames = [zstandard.ZstdCompressor().compress(p) for p in payloads]
+    n = len(frames)
+    channel = np.arange(n, dtype=np.int64) % 2 + 1
+    log_time = T0_NS + np.arange(n, dtype=np.int64) * 7
+    publish, sequence = log_time + 3, np.arange(n, dtype=np.int64) * 5
+    whole = message_batch(channel, log_time, publish, sequence, frames)
+    cut = min(cut, n)
+    parts = [whole.take(slice(0, cut)), whole.take(slice(cut, n))]
+    batches = [p if fast else p.tuples() for p in parts if len(p)]
+    old = compression.MERGE_BYTES
+    compression.MERGE_BYTES = merge
+    try:
+        out = list(compression.MessageDecompressing(_FakeScan(path, batches)).batches())
+    finally:
+        compression.MERGE_BYTES = old
+    rows = [r for b in out for r in (b.tuples() if type(b) is MessageBatch else b)]
+    want = list(zip(channel.tolist(), log_time.tolist(), payloads, publish.tolist(), sequence.tolist()))
+    assert rows == want
+    for b in out:
+        if type(b) is MessageBatch:  # records that tile their buffer, headers that say their lengths
+            assert b.covers(len(b.data)) and b.chunks is None
+            assert int(b.data[1]) + 9 == int(b.rec_len[0])

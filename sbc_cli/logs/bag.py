@@ -406,7 +406,8 @@ class Sqlite3Scan:
             why = str(exc).replace(str(self.data_path), "").replace("  ", " ").strip(" :")
             raise LogError(f"not a readable rosbag2 sqlite3 file ({why})", self.path) from exc
         except Exception as exc:  # noqa: BLE001 - a damaged file, whatever the driver raises
-            raise LogError(f"not a readable rosbag2 sqlite3 file ({type(exc).__name__}: {exc})", self.path) from exc
+            why = str(exc).replace(str(self.data_path), str(self.path))  # never the temporary copy's name
+            raise LogError(f"not a readable rosbag2 sqlite3 file ({type(exc).__name__}: {why})", self.path) from exc
         self.library = f"rosbag2 sqlite3 (schema {reader.schema})"
         qos = self._qos_of_topics()
         store = None
