@@ -332,6 +332,10 @@ def test_the_file_limit_and_the_free_space_are_enforced(tmp_path, private_tmp, m
     with pytest.raises(LogError, match="cannot decompress it into .* free .*TMPDIR"):
         read(bag)
     assert leftovers(private_tmp) == []
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "no such folder"))
+    with pytest.raises(LogError, match="cannot make a temporary folder to decompress it in: .*TMPDIR"):
+        read(bag)
+    monkeypatch.setattr(tempfile, "tempdir", str(private_tmp))
     monkeypatch.setattr(compression, "MIN_FREE_DISK_BYTES", 0)
     monkeypatch.setattr(compression, "MAX_DECOMPRESSED_FILE_BYTES", 1000)
     with pytest.raises(LogError, match="decompresses to more than 1000 bytes"):

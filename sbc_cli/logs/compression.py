@@ -144,7 +144,12 @@ def decompressed_copy(path: Path) -> Iterator[Path]:
         ``path`` cannot be read, is not zstd, is damaged or cut off, decompresses to more than
         :func:`decompressed_limit` of its size, or the temporary folder runs out of space.
     """
-    folder = tempfile.TemporaryDirectory(prefix="sbc-bag-")
+    try:
+        folder = tempfile.TemporaryDirectory(prefix="sbc-bag-")
+    except OSError as exc:
+        raise LogError(
+            f"cannot make a temporary folder to decompress it in: {exc.strerror or exc} (TMPDIR chooses another)", path
+        ) from None
     try:
         out = Path(folder.name) / plain_name(path)
         _decompress(path, out)
@@ -164,7 +169,12 @@ def _decompress(path: Path, out: Path) -> None:
         raise LogError(f"cannot open: {exc.strerror or exc}", path) from exc
     limit = decompressed_limit(size)
     written, checked_at = 0, 0
-    with src, open(out, "wb") as dst, zstd.ZstdFile(src) as reader:
+    try:
+        dst = open(out, "wb")
+    except OSError as exc:
+        src.close()
+        raise LogError(f"cannot decompress it into {out.parent}: {exc.strerror or exc}", path) from None
+    with src, dst, zstd.ZstdFile(src) as reader:
         while True:
             try:
                 piece = reader.read(_PIECE_BYTES)
