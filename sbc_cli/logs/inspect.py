@@ -270,7 +270,7 @@ def inspect_log(path: str | Path, *, fast: bool = True) -> dict:
         out["compression_mode"] = source.compression or "none"
         out["compression_format"] = "zstd" if source.compression else ""
         if source.compression == "file":
-            out["compressed_bytes"] = sum(f.stat().st_size for f in source.files)
+            out["compressed_bytes"] = sum(os.path.getsize(f) for f in source.files if os.path.isfile(f))
     tf_frames = frames.table()
     out["tf_frames"] = tf_frames
     out["replay"] = suggest_replay(channels, tf_frames)
