@@ -64,6 +64,7 @@ MAX_METADATA_BYTES = 8 << 20
 MAX_BAG_FILES = 10_000
 _SQLITE_MAGIC = b"SQLite format 3\x00"
 _LZ4_MAGIC = b"\x04\x22\x4d\x18"  # an lz4 frame
+_MESSAGE_MODE = re.compile(rb"compression_mode[\"']?\s*:\s*[\"']?message\b", re.IGNORECASE)
 _SUFFIX = {"mcap": ".mcap", "sqlite3": ".db3"}
 _SPLIT_NAME = re.compile(r"^(?P<stem>.*)_(?P<index>[0-9]{1,9})$")
 # messages per batch of a sqlite3 file (and at most MERGE_BYTES of them, as a Scan's batches)
@@ -128,7 +129,12 @@ def _compression_beside(path: Path) -> str:
     """``"message"`` when the metadata.yaml beside a storage file lists it and says MESSAGE (its
     payloads are zstd frames), else ``""``; a metadata.yaml that cannot be read says nothing."""
     meta = path.parent / "metadata.yaml"
-    if not meta.is_file():
+    try:
+        with open(meta, "rb") as f:
+            raw = f.read(MAX_METADATA_BYTES + 1)
+    except OSError:
+        return ""
+    if not _MESSAGE_MODE.search(raw):  # the usual case, decided without parsing the YAML (4 ms)
         return ""
     try:
         info = _load_metadata(meta)
