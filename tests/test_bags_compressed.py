@@ -368,8 +368,14 @@ def test_damaged_and_cut_frames_of_a_message_compressed_bag_are_errors(tmp_path,
     good = [zstandard.ZstdCompressor().compress(p) for p in cmd_payloads()]
     frame = bytearray(good[1])
     frame[zstandard.frame_header_size(bytes(frame))] |= 0b110  # the first block's type: reserved
+    # damage inside a compressed block: the frame's sizes are right, its content is not
+    inner = bytearray(zstandard.ZstdCompressor().compress(cmd_payloads(1)[0] * 4))
+    inner[10] ^= 0xFF
+    with pytest.raises(zstandard.ZstdError):
+        zstandard.ZstdDecompressor().decompress(bytes(inner))
     cases = {
         "corrupt": (bytes(frame), "not a valid zstd frame"),
+        "corrupt inside": (bytes(inner), "not a valid zstd frame"),
         "cut": (good[1][:-4], "not a valid zstd frame .*cut off|did not decompress"),
         "trailing": (good[1] + b"junk", "4 bytes after the frame"),
         "plain": (cmd_payloads(1)[0], "not a valid zstd frame"),

@@ -37,6 +37,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import LogError
 from .chunks import MAX_CHUNK_BYTES, MAX_CHUNK_RATIO, MAX_RATIO_FLOOR_BYTES
 from .scan import MERGE_BYTES, MessageBatch, message_batch
@@ -238,22 +240,64 @@ class MessageDecompressing:
 
         dctx = zstandard.ZstdDecompressor()  # one context for the file (zstandard's decompress is ~1 us)
         for batch in self._scan.batches():
-            if type(batch) is not MessageBatch:
+            if type(batch) is MessageBatch:
+                yield from self._columns(batch, dctx)
+            else:  # the reference path: message by message
                 yield [(c, t, self._payload(dctx, data, c, t), p, s) for c, t, data, p, s in batch]
-                continue
-            data, lo, size, parts = batch.data, 0, 0, []
-            starts, ends = batch.start.tolist(), batch.end.tolist()
-            channels, times = batch.channel.tolist(), batch.log_time.tolist()
-            for i in range(len(batch)):
-                piece = self._payload(dctx, data[starts[i] : ends[i]], channels[i], times[i])
-                parts.append(piece)
-                size += len(piece)
-                if size >= MERGE_BYTES or i == len(batch) - 1:
-                    sl = slice(lo, i + 1)
-                    yield message_batch(
-                        batch.channel[sl], batch.log_time[sl], batch.publish_time[sl], batch.sequence[sl], parts
+
+    def _columns(self, batch: MessageBatch, dctx) -> Iterator[MessageBatch]:
+        """The batch rebuilt from its decompressed payloads, in runs of MERGE_BYTES of them.
+
+        The sizes the frames declare and span are checked for the whole batch at once (each one
+        whole frame, within its limits and the file's); a batch that fails any check is
+        decompressed message by message by :meth:`_payload`, which words the error.
+        """
+        import zstandard
+
+        payloads = batch.payloads()
+        lengths = batch.end - batch.start
+        zstd = _zstd()
+        try:
+            declared = np.array([zstandard.frame_content_size(x) for x in payloads], np.int64)
+            spans = np.array([zstd.get_frame_size(x) for x in payloads], np.int64)
+        except (zstandard.ZstdError, zstd.ZstdError):
+            declared = spans = None
+        limits = np.minimum(MAX_CHUNK_BYTES, np.maximum(MAX_RATIO_FLOOR_BYTES, MAX_DECOMPRESSION_RATIO * lengths))
+        checked = (
+            declared is not None
+            and bool((spans == lengths).all() and (declared >= 0).all() and (declared <= limits).all())
+            and int(declared.sum()) <= self._budget
+        )
+        channels, times = batch.channel.tolist(), batch.log_time.tolist()
+        if checked:
+            sizes, parts = declared, None
+        else:
+            parts = [self._payload(dctx, x, c, t) for x, c, t in zip(payloads, channels, times)]
+            sizes = np.fromiter(map(len, parts), np.int64, len(parts))
+        ends = np.cumsum(sizes)
+        lo = 0
+        while lo < len(batch):  # runs: each ends at the first message that brings it to MERGE_BYTES
+            base = int(ends[lo - 1]) if lo else 0
+            hi = min(int(np.searchsorted(ends, base + MERGE_BYTES)) + 1, len(batch))
+            run_sizes = sizes[lo:hi]
+            if parts is None:
+                try:  # a frame decompresses to exactly the size it declares, or zstd raises
+                    run = [dctx.decompress(x) for x in payloads[lo:hi]]
+                except zstandard.ZstdError:  # a damaged frame of the right sizes: _payload words the error
+                    run, run_sizes = (
+                        [self._payload(dctx, *m) for m in zip(payloads[lo:hi], channels[lo:hi], times[lo:hi])],
+                        None,
                     )
-                    lo, size, parts = i + 1, 0, []
+                else:
+                    self._budget -= int(ends[hi - 1]) - base
+                    self._index += hi - lo
+            else:
+                run = parts[lo:hi]
+            sl = slice(lo, hi)
+            yield message_batch(
+                batch.channel[sl], batch.log_time[sl], batch.publish_time[sl], batch.sequence[sl], run, run_sizes
+            )
+            lo = hi
 
     def _payload(self, dctx, data: bytes, channel_id: int, log_time: int) -> bytes:
         """The decompressed bytes of one message (a zstd frame)."""
