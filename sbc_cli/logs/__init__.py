@@ -8,6 +8,7 @@ The format is documented in ``docs/log-format.md``. Import from here; the module
   reader, :func:`inspect_log` and the copier share;
 * :mod:`.bag`: what a log may be (a .mcap, a .db3, a rosbag2 folder or its metadata.yaml):
   :func:`resolve_log` gives the storage files, read in order as one log;
+* :mod:`.compression`: compressed bags (zstd, FILE and MESSAGE mode), decompressed within bounds;
 * :mod:`.reader`: :func:`read_log` and :func:`iter_log_messages`; per message with
   :mod:`.rows` (the reference), per batch with :mod:`.columns` (compiled kernels);
 * :mod:`.inspect`: :func:`inspect_log`;
