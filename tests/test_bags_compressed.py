@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import signal
 import tempfile
 from pathlib import Path
 
@@ -550,3 +551,29 @@ def test_rebuilt_batches_hold_the_decompressed_messages_and_their_fields(tmp_pat
         if type(b) is MessageBatch:  # records that tile their buffer, headers that say their lengths
             assert b.covers(len(b.data)) and b.chunks is None
             assert int(b.data[1]) + 9 == int(b.rec_len[0])
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_real_signal_during_a_replay_of_a_compressed_log_leaves_no_temporary(tmp_path, sig, code):
+    """``sbc replay`` of a lone ``.mcap.zstd`` in a subprocess (its input decompressed twice: read, then
+    copied into the output), stopped by a signal mid-run: exit 128 + signal, and nothing left in TMPDIR
+    nor in the output folder (the signal at a given point: the test above)."""
+    from hostile import assert_no_leftovers, interrupt, start_sbc, temporaries, wait_for
+
+    from sbc_cli.gate import GateSpec
+    from sbc_cli.sim.simulator import simulate
+
+    simulate(tmp_path / "big.mcap", laps=20)  # sbc's own flight, compressed here by zstandard: only its length matters
+    log = tmp_path / "big.mcap.zstd"
+    log.write_bytes(zstandard.ZstdCompressor().compress((tmp_path / "big.mcap").read_bytes()))
+    build_map(tmp_path / "m.h5", gate=GateSpec(), resolution_m=0.3)
+    scratch, out = tmp_path / "tmpdir", tmp_path / "out"
+    scratch.mkdir()
+    out.mkdir()
+    proc = start_sbc("replay", log, "--map", tmp_path / "m.h5", "-o", out / "safe.mcap", env={"TMPDIR": str(scratch)})
+    wait_for(lambda: temporaries(out), proc)  # the output is open: the log was read, its copy begins
+    rc, err, _ = interrupt(proc, sig, after_s=1.0)
+    assert rc == code, (rc, err)
+    assert "interrupted" in err and "Traceback" not in err, err
+    assert leftovers(scratch) == []
+    assert_no_leftovers(out)
