@@ -292,11 +292,36 @@ def test_missing_rotorpy_is_one_line_before_any_work(tmp_path, monkeypatch):
 
 
 @pytest.mark.rotorpy
-def test_tiny_rotorpy_experiment_end_to_end(maps, tmp_path):
-    """One rotorpy trial through the filter on the dense track: flown, logged, replayable.
+def test_rotorpy_results_are_identical_serially_in_processes_and_on_dask(maps):
+    """The quadrotor's trials (correlated errors with outliers, the filter in the loop) give the
+    same logs and metrics whichever executor flies them, under the same seed."""
+    pytest.importorskip("rotorpy")
+    distributed = pytest.importorskip("distributed")
+    from sbc_cli.sim.experiment import run_trials
 
-    (Equality across executors is tested on the first-order drone above; rotorpy draws no noise.)
-    """
+    noisy = dict(dynamics="rotorpy", track="dense", level_m=1.0, level_index=2, noise_corr_s=0.5, bound_violations=0.2)
+    specs = [spec(method=m, **noisy) for m in ("nominal", "sbc-uncertainty")]
+    serial = run_trials(specs, maps, jobs=1, dask_address=None)
+    parallel = run_trials(specs, maps, jobs=2, dask_address=None)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        remote = run_trials(specs, maps, jobs=1, dask_address=cluster.scheduler_address)
+
+    def metrics(rs):
+        return [
+            (r.safe, r.gates_passed, r.min_distance_m, r.steps, r.modified_steps, r.outside_bounds_estimates)
+            for r in rs
+        ]
+
+    assert all(r.steps > 20 for r in serial) and serial[1].modified_steps > 0
+    assert serial[0].log_bytes != serial[1].log_bytes  # the filter changed the flight
+    for other in (parallel, remote):
+        assert [r.log_bytes for r in other] == [r.log_bytes for r in serial]
+        assert metrics(other) == metrics(serial)
+
+
+@pytest.mark.rotorpy
+def test_tiny_rotorpy_experiment_end_to_end(maps, tmp_path):
+    """One rotorpy trial through the filter on the dense track: flown, logged, replayable."""
     pytest.importorskip("rotorpy")
     from sbc_cli.logs import read_log
 
