@@ -119,7 +119,9 @@ def _trajectories(plt, cfg, results):
     """Fig. 4a: the trajectories of track 0 per level (top view), gates as outlines, collisions marked."""
     levels = list(cfg.levels_m)
     fig, axes = plt.subplots(1, len(levels), figsize=(3.4 * len(levels) + 1.5, 3.6), squeeze=False)
-    fig.subplots_adjust(left=0.06, right=0.80, bottom=0.14, top=0.86, wspace=0.3)
+    # the legend takes about 1.3 in at the right; no wider margin than that
+    right = 1 - 1.45 / (3.4 * len(levels) + 1.5)
+    fig.subplots_adjust(left=0.06, right=right, bottom=0.14, top=0.86, wspace=0.3)
     handles = {}
     for i, lv in enumerate(levels):
         ax = axes[0, i]
@@ -145,7 +147,12 @@ def _trajectories(plt, cfg, results):
             ax.set_ylabel("y (m)")
     marker = plt.Line2D([], [], color="k", marker="x", ls="none", label="collision (trial ends)")
     fig.legend(
-        [*handles.values(), marker], [*handles, "collision"], loc="center left", bbox_to_anchor=(0.81, 0.5), fontsize=8
+        [*handles.values(), marker],
+        [*handles, "collision"],
+        loc="center left",
+        bbox_to_anchor=(right + 0.005, 0.5),
+        fontsize=8,
+        frameon=False,
     )
     fig.suptitle("track 0, top view: " + _title(cfg), fontsize=9)
     return fig
@@ -205,7 +212,9 @@ def _sweep(plt, cfg, results):
         rate = 100 * hit / np.maximum(n, 1)
         ci = np.array([wilson_interval(int(h), int(k)) for h, k in zip(hit, n)]) * 100
         span = max(values) - min(values) or 1.0
-        x = np.asarray(values, dtype=float) + 0.006 * span * (j - (len(methods) - 1) / 2)  # a little apart
+        x = np.asarray(values, dtype=float) + 0.012 * span * (
+            j - (len(methods) - 1) / 2
+        )  # apart, so that intervals do not hide each other
         style = (
             {"ls": "--"} if m == "nominal" and name not in ("noise_corr_s", "bound_violations", "bound_excess") else {}
         )
