@@ -591,27 +591,12 @@ class SafetyFilter:
         u0 = np.asarray(u_nominal_world, dtype=np.float64)
         if self.maps is not None or maps is not None:
             return self._step_maps(prep, x, u0, position_world, u_nominal_world, gate_poses, maps)
-        if prep.on_map is not None and x.shape == (3,) and u0.shape == (3,):
-            parts = [x, u0]
-            for p in gate_poses:
-                if not isinstance(p, GatePose) or p.position_m.ndim != 1 or p.quaternion_wxyz.ndim != 1:
-                    break
-                parts += (p.position_m, p.quaternion_wxyz)
-            else:  # every pose single: the compiled lookup
-                out, st, code = prep.on_map(np.concatenate(parts), prep.consts, prep.dflat, prep.gflat)
-                if code == 0:
-                    G = (len(parts) - 2) // 2
-                    return FilterResult(
-                        out[0:3],
-                        _MODIFIED[st],
-                        _FEASIBLE[st],
-                        _STATUS[st],
-                        out[3],
-                        out[4 : 4 + G],
-                        out[4 + G : 4 + 4 * G].reshape(G, 3),
-                        out[4 + 4 * G :],
-                    )
-                return self._rejected(position_world, u_nominal_world, gate_poses)
+        buf = _single_pose_buffer(x, u0, gate_poses) if prep.on_map is not None else None
+        if buf is not None:  # every pose single: the compiled lookup
+            out, st, code = prep.on_map(buf, prep.consts, prep.dflat, prep.gflat)
+            if code == 0:
+                return _step_result(out, st, len(gate_poses))
+            return self._rejected(position_world, u_nominal_world, gate_poses)
         return self._step_sampled(prep, position_world, u_nominal_world, gate_poses, None, None)
 
     def _step_sampled(self, prep, position_world, u_nominal_world, gate_poses, which, maps) -> FilterResult:
@@ -637,28 +622,12 @@ class SafetyFilter:
                 default = next(i for i, m in enumerate(self._map_objects()) if m is self.dmap)
                 which = np.full(len(gate_poses), default, np.int64)
             self._which = (key, prep, which)
-        if prep.on_maps is not None and x.shape == (3,) and u0.shape == (3,):
-            parts = [x, u0]
-            for p in gate_poses:
-                if not isinstance(p, GatePose) or p.position_m.ndim != 1 or p.quaternion_wxyz.ndim != 1:
-                    break
-                parts += (p.position_m, p.quaternion_wxyz)
-            else:
-                buf = np.concatenate(parts)
-                out, st, code = prep.on_maps(buf, prep.consts, prep.table, prep.dflat, prep.gflat, which)
-                if code == 0:
-                    G = len(gate_poses)
-                    return FilterResult(
-                        out[0:3],
-                        _MODIFIED[st],
-                        _FEASIBLE[st],
-                        _STATUS[st],
-                        out[3],
-                        out[4 : 4 + G],
-                        out[4 + G : 4 + 4 * G].reshape(G, 3),
-                        out[4 + 4 * G :],
-                    )
-                return self._rejected(position_world, u_nominal_world, gate_poses, maps)
+        buf = _single_pose_buffer(x, u0, gate_poses) if prep.on_maps is not None else None
+        if buf is not None:
+            out, st, code = prep.on_maps(buf, prep.consts, prep.table, prep.dflat, prep.gflat, which)
+            if code == 0:
+                return _step_result(out, st, len(gate_poses))
+            return self._rejected(position_world, u_nominal_world, gate_poses, maps)
         return self._step_sampled(prep, position_world, u_nominal_world, gate_poses, which, maps)
 
     #: The earlier name of :meth:`step` (the same method).
@@ -727,6 +696,33 @@ class SafetyFilter:
         x, u = np.reshape(position_world, (1, 3)), np.reshape(u_nominal_world, (1, 3))
         r = self.filter(x, u, gate_poses, maps=maps)
         return FilterResult(*(field[0] for field in r))
+
+
+def _single_pose_buffer(x, u0, gate_poses) -> np.ndarray | None:
+    """The step kernels' input ``[x, u0, p_1, q_1, ..., p_G, q_G]`` (6 + 7 G,), or None unless x and u0 are
+    3-vectors and every pose is a single GatePose (the other shapes take the sampled path)."""
+    if x.shape != (3,) or u0.shape != (3,):
+        return None
+    parts = [x, u0]
+    for p in gate_poses:
+        if not isinstance(p, GatePose) or p.position_m.ndim != 1 or p.quaternion_wxyz.ndim != 1:
+            return None
+        parts += (p.position_m, p.quaternion_wxyz)
+    return np.concatenate(parts)
+
+
+def _step_result(out: np.ndarray, st: int, G: int) -> FilterResult:
+    """A step kernel's output ``[u (3), margin, d (G), grad (3 G), h (G)]`` and status code as a FilterResult."""
+    return FilterResult(
+        out[0:3],
+        _MODIFIED[st],
+        _FEASIBLE[st],
+        _STATUS[st],
+        out[3],
+        out[4 : 4 + G],
+        out[4 + G : 4 + 4 * G].reshape(G, 3),
+        out[4 + 4 * G :],
+    )
 
 
 class _StepPrep(NamedTuple):

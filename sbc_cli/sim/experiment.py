@@ -27,7 +27,7 @@ from __future__ import annotations
 import json
 import math
 import tempfile
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +36,7 @@ from ..errors import InputError
 
 __all__ = [
     "METHODS",
+    "SimSettings",
     "ExperimentConfig",
     "TrialSpec",
     "TrialResult",
@@ -59,38 +60,12 @@ SWEEPABLE = {
 }
 #: sweeps of the perception errors: every method (the policy alone too) runs at every value
 NOISE_SWEEPS = ("noise_corr_s", "bound_violations", "bound_excess")
-#: the fields a TrialSpec copies from the ExperimentConfig as they are
-_SIM_FIELDS = (
-    "dynamics",
-    "vehicle",
-    "physics_hz",
-    "accel_limit_mps2",
-    "control_hz",
-    "track",
-    "policy",
-    "noise_model",
-    "noise_corr_s",
-    "bound_violations",
-    "bound_excess",
-    "body",
-)
 
 
-@dataclass(frozen=True)
-class ExperimentConfig:
-    """What ``sbc experiment`` runs (units in the names)."""
+@dataclass(frozen=True, kw_only=True)
+class SimSettings:
+    """The simulator's settings, the same in an ExperimentConfig and each of its TrialSpecs."""
 
-    tracks: int = 10
-    laps: int = 3
-    levels_m: tuple[float, ...] = (0.0, 0.5, 1.0, 1.5)
-    methods: tuple[str, ...] = ("nominal", "sbc", "sbc-uncertainty")
-    seed: int = 0
-    gamma_per_s: float = 10.0
-    radius_m: float = 0.3
-    alpha_mps: float = 5.0
-    body_radius_m: float = 0.25
-    lookahead: int = 1
-    sweep: tuple[str, tuple[float, ...]] | None = None
     #: the drone (sim/dynamics.py): "first-order" or "rotorpy", its vehicle, physics and control rates
     dynamics: str = "first-order"
     vehicle: str = "crazyflie"
@@ -107,6 +82,27 @@ class ExperimentConfig:
     bound_excess: float = 0.5
     #: the collision body ("sphere:R" or "box:SX,SY,SZ"); "" is a sphere of body_radius_m
     body: str = ""
+
+
+#: the fields a TrialSpec copies from the ExperimentConfig as they are
+_SIM_FIELDS = tuple(f.name for f in fields(SimSettings))
+
+
+@dataclass(frozen=True)
+class ExperimentConfig(SimSettings):
+    """What ``sbc experiment`` runs (units in the names; the simulator's settings are keywords only)."""
+
+    tracks: int = 10
+    laps: int = 3
+    levels_m: tuple[float, ...] = (0.0, 0.5, 1.0, 1.5)
+    methods: tuple[str, ...] = ("nominal", "sbc", "sbc-uncertainty")
+    seed: int = 0
+    gamma_per_s: float = 10.0
+    radius_m: float = 0.3
+    alpha_mps: float = 5.0
+    body_radius_m: float = 0.25
+    lookahead: int = 1
+    sweep: tuple[str, tuple[float, ...]] | None = None
 
     def __post_init__(self):
         if not (isinstance(self.tracks, int) and 1 <= self.tracks <= 10000):
@@ -154,7 +150,9 @@ class ExperimentConfig:
 
 
 @dataclass(frozen=True)
-class TrialSpec:
+class TrialSpec(SimSettings):
+    """One trial: a track of a level, a method, the filter's settings and the simulator's."""
+
     level_m: float
     level_index: int
     track_index: int
@@ -166,18 +164,6 @@ class TrialSpec:
     alpha_mps: float
     body_radius_m: float
     sweep_value: float | None = None
-    dynamics: str = "first-order"
-    vehicle: str = "crazyflie"
-    physics_hz: float = 100.0
-    accel_limit_mps2: float | None = 8.0
-    control_hz: float = 20.0
-    track: str = "loop"
-    policy: str = "pursuit"
-    noise_model: str = "uniform"
-    noise_corr_s: float = 0.0
-    bound_violations: float = 0.0
-    bound_excess: float = 0.5
-    body: str = ""
 
     @property
     def name(self) -> str:
