@@ -1,12 +1,16 @@
 #!/bin/sh
 # The runs behind docs/experiment.md, in the order the page cites them (seed 0, 2 processes).
-# Usage: docs/experiment/runs.sh OUT_DIR   (sbc on PATH, with the sim extra: pip install 'sbc-cli[sim]')
-# Every run prints its wall time; docs/experiment/tables.py OUT_DIR prints the page's tables.
+# Usage: docs/experiment/runs.sh OUT_DIR [NAME ...]   (only the runs NAME; sbc on PATH, with the sim
+# extra: pip install 'sbc-cli[sim]'). Every run prints its wall time into OUT_DIR/wall.txt;
+# python docs/experiment/tables.py OUT_DIR prints the page's tables.
 set -eu
-out=${1:?usage: runs.sh OUT_DIR}
+out=${1:?usage: runs.sh OUT_DIR [NAME ...]}
+shift
+only=" $* "
 mkdir -p "$out"
 run() {
     name=$1; shift
+    if [ "$only" != "  " ] && [ "${only#* $name }" = "$only" ]; then return 0; fi
     start=$(date +%s)
     sbc experiment -o "$out/$name" --jobs 2 --seed 0 --force "$@" >"$out/$name.txt"
     echo "$name: $(( $(date +%s) - start )) s wall: sbc experiment $*" | tee -a "$out/wall.txt"
