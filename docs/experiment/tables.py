@@ -24,36 +24,21 @@ def _safe(row: dict) -> str:
 
 
 def table(results: dict) -> str:
-    """One run's aggregate as a markdown table, one row per (level, sweep value), one column group per method."""
-    rows = results["aggregate"]
-    methods = [m for m in METHOD_ORDER if any(r["method"] == m for r in rows)]
-    sweep = results["config"].get("sweep")
-    keys = sorted({(r["level_m"], r["sweep_value"]) for r in rows}, key=lambda k: (k[0], k[1] or 0))
-    head = (
-        ["level (m)"]
-        + ([sweep[0]] if sweep else [])
-        + [f"{m}: safe [95 % CI], success %, min d (m), mod %" for m in methods]
+    """One run's aggregate as a markdown table, a row per (level, sweep value, method)."""
+    rows = sorted(
+        results["aggregate"],
+        key=lambda r: (r["level_m"], r["sweep_value"] or 0, METHOD_ORDER.index(r["method"])),
     )
+    sweep = results["config"].get("sweep")
+    head = ["level (m)", *([sweep[0]] if sweep else []), "method", "safe [95 % CI]", "success %", "min d median (m)"]
+    head += ["modified %", "outside bounds %"]
     out = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
-    for level, sv in keys:
-        cells = [f"{level:g}"] + ([f"{sv:g}"] if sweep else [])
-        for m in methods:
-            # a sweep of filter settings runs the policy alone once (sweep value None)
-            match = [r for r in rows if r["level_m"] == level and r["method"] == m and r["sweep_value"] in (sv, None)]
-            if not match:
-                cells.append("")
-                continue
-            r = match[0]
-            cells.append(
-                f"{_safe(r)}, {r['success_percent']:.1f}, {r['min_distance_median_m']:.3f}, {r['modified_percent']:.1f}"
-            )
+    for r in rows:
+        sv = "" if r["sweep_value"] is None else f"{r['sweep_value']:g}"
+        cells = [f"{r['level_m']:g}", *([sv or "-"] if sweep else []), r["method"], _safe(r)]
+        cells += [f"{r['success_percent']:.1f}", f"{r['min_distance_median_m']:.3f}", f"{r['modified_percent']:.1f}"]
+        cells.append(f"{r['outside_bounds_percent']:.1f}")
         out.append("| " + " | ".join(cells) + " |")
-    outside = max(r["outside_bounds_percent"] for r in rows)
-    if outside > 0:
-        per = sorted(
-            {(r["sweep_value"] or 0, round(r["outside_bounds_percent"], 1)) for r in rows if r["method"] == "nominal"}
-        )
-        out.append(f"\nestimates outside the assumed bounds (nominal, per sweep value): {per}")
     return "\n".join(out)
 
 
