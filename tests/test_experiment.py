@@ -154,6 +154,36 @@ def test_sweep_runs_a_grid(tmp_path):
     assert "sweep.png" in summary["figures"]
 
 
+def test_the_filters_disturbance_bound_reaches_the_filter_and_sweeps(maps, monkeypatch):
+    """--noise-ball-mps is the filter's dw (FilterConfig.noise_ball_mps): a larger bound changes more commands."""
+    from sbc_cli.filter import barrier
+
+    seen = []
+    real = barrier.SafetyFilter.__init__
+
+    def init(self, dmap, config=None):
+        seen.append(config.noise_ball_mps)
+        real(self, dmap, config)
+
+    monkeypatch.setattr(barrier.SafetyFilter, "__init__", init)
+    cfg = ExperimentConfig(
+        tracks=1, laps=1, levels_m=(1.5,), methods=("nominal", "sbc-uncertainty"), sweep=("noise_ball_mps", (0.0, 1.0))
+    )
+    specs = trial_specs(cfg)
+    assert [(s.method, s.noise_ball_mps) for s in specs] == [
+        ("nominal", 0.0),
+        ("sbc-uncertainty", 0.0),
+        ("sbc-uncertainty", 1.0),
+    ]
+    quiet, noisy = (run_trial(s, maps) for s in specs[1:])
+    assert seen == [0.0, 1.0]
+    assert noisy.modified_steps > quiet.modified_steps
+    with pytest.raises(InputError, match="noise_ball_mps"):
+        ExperimentConfig(noise_ball_mps=-1.0)
+    with pytest.raises(InputError, match="noise_ball_mps"):
+        ExperimentConfig(sweep=("noise_ball_mps", (0.5, -1.0)))
+
+
 def test_local_processes_equal_serial(maps):
     from sbc_cli.sim.experiment import run_trials
 
@@ -273,6 +303,8 @@ def test_wilson_interval_closed_forms():
         (["--control-hz", "0.1"], "--control-hz"),
         (["--accel-limit", "0.1"], "--accel-limit"),
         (["--body", "box:1,1"], "--body"),
+        (["--noise-ball-mps", "-0.5"], "--noise-ball-mps"),
+        (["--sweep", "noise_ball_mps=0,-1"], "--noise-ball-mps"),
     ],
 )
 def test_bad_issue16_options_name_their_flag(tmp_path, args, flag):

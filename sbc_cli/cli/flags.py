@@ -141,6 +141,7 @@ PARAMETER_FLAGS: dict[str, dict[str, str]] = {
         "gamma_per_s": "--gamma",
         "radius_m": "--radius-m",
         "alpha_mps": "--alpha-mps",
+        "noise_ball_mps": "--noise-ball-mps",
         "force": "--force",
         # issue 16: dynamics, tracks, policies, perception errors
         "dynamics": "--dynamics",
@@ -165,7 +166,11 @@ PARAMETER_FLAGS: dict[str, dict[str, str]] = {
 
 # snake_case parameters a command's messages also list as values the user types
 # (``--sweep radius_m=0.2,0.3``): replaced only as the error's own parameter
-_ALSO_VALUES = {"experiment": frozenset({"radius_m", "alpha_mps", "noise_corr_s", "bound_violations", "bound_excess"})}
+_ALSO_VALUES = {
+    "experiment": frozenset(
+        {"radius_m", "alpha_mps", "noise_ball_mps", "noise_corr_s", "bound_violations", "bound_excess"}
+    )
+}
 
 # a quoted value, not a word: 'x' after a space or bracket (an apostrophe, as in map's, follows a letter)
 _QUOTED = re.compile(r"""((?<!\w)'[^']*'|(?<!\w)"[^"]*")""")

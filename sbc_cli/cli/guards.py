@@ -201,7 +201,13 @@ def check_gate_pose(values: list[float] | None) -> None:
 
 def check_sweep(name: str, values: Iterable[float]) -> None:
     """``--sweep NAME=...``: each value within the range of the option NAME stands for."""
-    option = {"gamma": "--gamma", "gamma_per_s": "--gamma", "radius_m": "--radius-m", "alpha_mps": "--alpha-mps"}
+    option = {
+        "gamma": "--gamma",
+        "gamma_per_s": "--gamma",
+        "radius_m": "--radius-m",
+        "alpha_mps": "--alpha-mps",
+        "noise_ball_mps": "--noise-ball-mps",
+    }
     if name in option:
         for v in values:
             if not math.isfinite(v):

@@ -15,9 +15,11 @@ from .app import command, console, err_console
 from .options import (
     ALPHA_MPS,
     GAMMA,
+    NOISE_BALL_MPS,
     RADIUS_M,
     AlphaMps,
     Gamma,
+    NoiseBallMps,
     RadiusM,
     floats,
 )
@@ -72,7 +74,11 @@ def experiment_cmd(
     ] = 1,
     sweep: Annotated[
         str | None,
-        typer.Option("--sweep", help="NAME=v1,v2,...: a grid of filter settings (gamma, radius_m, alpha_mps)."),
+        typer.Option(
+            "--sweep",
+            help="NAME=v1,v2,...: a grid of filter settings (gamma, radius_m, alpha_mps, noise_ball_mps) "
+            "or perception errors (noise_corr_s, bound_violations, bound_excess).",
+        ),
     ] = None,
     quick: Annotated[
         bool, typer.Option("--quick", help="2 tracks, 1 lap, levels 0 and 1.5: well under a minute.")
@@ -80,6 +86,7 @@ def experiment_cmd(
     gamma: Gamma = GAMMA,
     radius_m: RadiusM = RADIUS_M,
     alpha_mps: AlphaMps = ALPHA_MPS,
+    noise_ball_mps: NoiseBallMps = NOISE_BALL_MPS,
     # --- issue 16: dynamics, tracks, policies, perception errors (one block) ---
     dynamics: Annotated[
         str, typer.Option("--dynamics", help="first-order (fast) or rotorpy (a quadrotor; needs the sim extra).")
@@ -126,7 +133,12 @@ def experiment_cmd(
 
     guards.check("--seed", seed)
     guards.check("--jobs", jobs)
-    for flag, value in (("--gamma", gamma), ("--radius-m", radius_m), ("--alpha-mps", alpha_mps)):
+    for flag, value in (
+        ("--gamma", gamma),
+        ("--radius-m", radius_m),
+        ("--alpha-mps", alpha_mps),
+        ("--noise-ball-mps", noise_ball_mps),
+    ):
         guards.check(flag, value)
     sweep_spec = None
     if sweep is not None:
@@ -151,7 +163,8 @@ def experiment_cmd(
     cfg = ExperimentConfig(
         tracks=tracks, laps=laps, levels_m=tuple(floats(levels, None, "--levels")),
         methods=tuple(m.strip() for m in methods.split(",") if m.strip()), seed=seed, gamma_per_s=gamma,
-        radius_m=radius_m, alpha_mps=alpha_mps, lookahead=lookahead, sweep=sweep_spec, **sim_options,
+        radius_m=radius_m, alpha_mps=alpha_mps, noise_ball_mps=noise_ball_mps, lookahead=lookahead,
+        sweep=sweep_spec, **sim_options,
     )  # fmt: skip
     with render.progress_bar("trials", err_console, disable=as_json or not err_console.is_terminal, counts=True) as bar:
         task = None

@@ -54,6 +54,7 @@ SWEEPABLE = {
     "gamma": "gamma_per_s",
     "radius_m": "radius_m",
     "alpha_mps": "alpha_mps",
+    "noise_ball_mps": "noise_ball_mps",
     "noise_corr_s": "noise_corr_s",
     "bound_violations": "bound_violations",
     "bound_excess": "bound_excess",
@@ -100,6 +101,8 @@ class ExperimentConfig(SimSettings):
     gamma_per_s: float = 10.0
     radius_m: float = 0.3
     alpha_mps: float = 5.0
+    #: the filter's disturbance bound |w| <= dw (FilterConfig.noise_ball_mps), m/s
+    noise_ball_mps: float = 0.0
     body_radius_m: float = 0.25
     lookahead: int = 1
     sweep: tuple[str, tuple[float, ...]] | None = None
@@ -120,6 +123,9 @@ class ExperimentConfig(SimSettings):
             raise InputError(f"lookahead must be 1 or 2, got {self.lookahead}", parameter="lookahead")
         if not (self.body_radius_m > 0 and math.isfinite(self.body_radius_m)):
             raise InputError(f"body_radius_m must be > 0, got {self.body_radius_m}", parameter="body_radius_m")
+        from ..filter.barrier import FilterConfig
+
+        FilterConfig(self.gamma_per_s, self.radius_m, self.alpha_mps, noise_ball_mps=self.noise_ball_mps)
         if self.sweep is not None:
             name, values = self.sweep
             if name not in SWEEPABLE or not values:
@@ -140,6 +146,10 @@ class ExperimentConfig(SimSettings):
             from .dynamics import vehicle_params
 
             vehicle_params(self.vehicle)
+        if self.sweep is not None and self.sweep[0] not in NOISE_SWEEPS:
+            for v in self.sweep[1]:  # each filter setting of the grid is one FilterConfig accepts
+                c = replace(self, sweep=None, **{SWEEPABLE[self.sweep[0]]: v})
+                FilterConfig(c.gamma_per_s, c.radius_m, c.alpha_mps, noise_ball_mps=c.noise_ball_mps)
         if self.sweep is not None and self.sweep[0] in NOISE_SWEEPS:
             for v in self.sweep[1]:
                 _sim_config(replace(self, sweep=None, **{self.sweep[0]: v}), 1, 0.25).perception_noise()
@@ -164,6 +174,7 @@ class TrialSpec(SimSettings):
     alpha_mps: float
     body_radius_m: float
     sweep_value: float | None = None
+    noise_ball_mps: float = 0.0
 
     @property
     def name(self) -> str:
@@ -259,7 +270,13 @@ def run_trial(spec: TrialSpec, maps: dict) -> TrialResult:
     if spec.method != "nominal":
         dmap = maps["raw" if spec.method == "sbc" else "inflated"]
         filt = SafetyFilter(
-            dmap, FilterConfig(gamma_per_s=spec.gamma_per_s, radius_m=spec.radius_m, alpha_mps=spec.alpha_mps)
+            dmap,
+            FilterConfig(
+                gamma_per_s=spec.gamma_per_s,
+                radius_m=spec.radius_m,
+                alpha_mps=spec.alpha_mps,
+                noise_ball_mps=spec.noise_ball_mps,
+            ),
         )
 
     def safe_command(state, obs, u_world):
@@ -335,6 +352,7 @@ def trial_specs(cfg: ExperimentConfig) -> list[TrialSpec]:
         gamma_per_s=cfg.gamma_per_s,
         radius_m=cfg.radius_m,
         alpha_mps=cfg.alpha_mps,
+        noise_ball_mps=cfg.noise_ball_mps,
         body_radius_m=cfg.body_radius_m,
         **{k: getattr(cfg, k) for k in _SIM_FIELDS},
     )
