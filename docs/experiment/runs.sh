@@ -25,6 +25,13 @@ run viol-rotorpy --dynamics rotorpy --levels 1.5 --tracks 20 --laps 1 --noise-co
 run corr-first-order --levels 1.5 --tracks 30 --laps 1 --sweep noise_corr_s=0,0.5,2
 run viol-first-order --levels 1.5 --tracks 30 --laps 1 --noise-corr-s 0.5 \
     --sweep bound_violations=0,0.1,0.2,0.4 --bound-excess 1
+# the filter told the moving estimate's speed as a disturbance bound (dw)
+run dw-first-order --levels 1.5 --tracks 30 --laps 1 --noise-corr-s 0.5 --methods nominal,sbc-uncertainty \
+    --sweep noise_ball_mps=0,0.5,1,2
+run dw2-first-order --levels 1.5 --tracks 30 --laps 1 --noise-corr-s 2 --methods nominal,sbc-uncertainty \
+    --sweep noise_ball_mps=0,0.5,1,2
+run dw-rotorpy --dynamics rotorpy --levels 1.5 --tracks 20 --laps 1 --noise-corr-s 0.5 \
+    --methods nominal,sbc-uncertainty --sweep noise_ball_mps=0,0.5,1,2
 run excess-first-order --levels 1.5 --tracks 30 --laps 1 --noise-corr-s 0.5 --bound-violations 0.2 \
     --sweep bound_excess=0.5,1,2
 run spherical-rotorpy --dynamics rotorpy --noise spherical --levels 0,1,1.5 --tracks 10 --laps 1
@@ -34,6 +41,7 @@ for track in sharp pole dense; do
     run "$track-rotorpy" --dynamics rotorpy --track "$track" --levels 0,1 --tracks 10 --laps 1 --lookahead 2
     run "$track-first-order" --track "$track" --levels 0,1 --tracks 10 --laps 1 --lookahead 2
 done
+run pole-gamma-rotorpy --dynamics rotorpy --track pole --levels 0 --tracks 10 --laps 1 --sweep gamma=2,5,10
 # the second policy
 run corner-rotorpy --dynamics rotorpy --policy corner --levels 0,1,1.5 --tracks 10 --laps 1 --lookahead 2
 run corner-first-order --policy corner --levels 0,1,1.5 --tracks 10 --laps 1 --lookahead 2
