@@ -154,6 +154,36 @@ def test_sweep_runs_a_grid(tmp_path):
     assert "sweep.png" in summary["figures"]
 
 
+def test_the_filters_disturbance_bound_reaches_the_filter_and_sweeps(maps, monkeypatch):
+    """--noise-ball-mps is the filter's dw (FilterConfig.noise_ball_mps): a larger bound changes more commands."""
+    from sbc_cli.filter import barrier
+
+    seen = []
+    real = barrier.SafetyFilter.__init__
+
+    def init(self, dmap, config=None):
+        seen.append(config.noise_ball_mps)
+        real(self, dmap, config)
+
+    monkeypatch.setattr(barrier.SafetyFilter, "__init__", init)
+    cfg = ExperimentConfig(
+        tracks=1, laps=1, levels_m=(1.5,), methods=("nominal", "sbc-uncertainty"), sweep=("noise_ball_mps", (0.0, 1.0))
+    )
+    specs = trial_specs(cfg)
+    assert [(s.method, s.noise_ball_mps) for s in specs] == [
+        ("nominal", 0.0),
+        ("sbc-uncertainty", 0.0),
+        ("sbc-uncertainty", 1.0),
+    ]
+    quiet, noisy = (run_trial(s, maps) for s in specs[1:])
+    assert seen == [0.0, 1.0]
+    assert noisy.modified_steps > quiet.modified_steps
+    with pytest.raises(InputError, match="noise_ball_mps"):
+        ExperimentConfig(noise_ball_mps=-1.0)
+    with pytest.raises(InputError, match="noise_ball_mps"):
+        ExperimentConfig(sweep=("noise_ball_mps", (0.5, -1.0)))
+
+
 def test_local_processes_equal_serial(maps):
     from sbc_cli.sim.experiment import run_trials
 
@@ -273,6 +303,8 @@ def test_wilson_interval_closed_forms():
         (["--control-hz", "0.1"], "--control-hz"),
         (["--accel-limit", "0.1"], "--accel-limit"),
         (["--body", "box:1,1"], "--body"),
+        (["--noise-ball-mps", "-0.5"], "--noise-ball-mps"),
+        (["--sweep", "noise_ball_mps=0,-1"], "--noise-ball-mps"),
     ],
 )
 def test_bad_issue16_options_name_their_flag(tmp_path, args, flag):
@@ -292,11 +324,36 @@ def test_missing_rotorpy_is_one_line_before_any_work(tmp_path, monkeypatch):
 
 
 @pytest.mark.rotorpy
-def test_tiny_rotorpy_experiment_end_to_end(maps, tmp_path):
-    """One rotorpy trial through the filter on the dense track: flown, logged, replayable.
+def test_rotorpy_results_are_identical_serially_in_processes_and_on_dask(maps):
+    """The quadrotor's trials (correlated errors with outliers, the filter in the loop) give the
+    same logs and metrics whichever executor flies them, under the same seed."""
+    pytest.importorskip("rotorpy")
+    distributed = pytest.importorskip("distributed")
+    from sbc_cli.sim.experiment import run_trials
 
-    (Equality across executors is tested on the first-order drone above; rotorpy draws no noise.)
-    """
+    noisy = dict(dynamics="rotorpy", track="dense", level_m=1.0, level_index=2, noise_corr_s=0.5, bound_violations=0.2)
+    specs = [spec(method=m, **noisy) for m in ("nominal", "sbc-uncertainty")]
+    serial = run_trials(specs, maps, jobs=1, dask_address=None)
+    parallel = run_trials(specs, maps, jobs=2, dask_address=None)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        remote = run_trials(specs, maps, jobs=1, dask_address=cluster.scheduler_address)
+
+    def metrics(rs):
+        return [
+            (r.safe, r.gates_passed, r.min_distance_m, r.steps, r.modified_steps, r.outside_bounds_estimates)
+            for r in rs
+        ]
+
+    assert all(r.steps > 20 for r in serial) and serial[1].modified_steps > 0
+    assert serial[0].log_bytes != serial[1].log_bytes  # the filter changed the flight
+    for other in (parallel, remote):
+        assert [r.log_bytes for r in other] == [r.log_bytes for r in serial]
+        assert metrics(other) == metrics(serial)
+
+
+@pytest.mark.rotorpy
+def test_tiny_rotorpy_experiment_end_to_end(maps, tmp_path):
+    """One rotorpy trial through the filter on the dense track: flown, logged, replayable."""
     pytest.importorskip("rotorpy")
     from sbc_cli.logs import read_log
 

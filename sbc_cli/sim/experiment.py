@@ -27,7 +27,7 @@ from __future__ import annotations
 import json
 import math
 import tempfile
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +36,7 @@ from ..errors import InputError
 
 __all__ = [
     "METHODS",
+    "SimSettings",
     "ExperimentConfig",
     "TrialSpec",
     "TrialResult",
@@ -53,44 +54,19 @@ SWEEPABLE = {
     "gamma": "gamma_per_s",
     "radius_m": "radius_m",
     "alpha_mps": "alpha_mps",
+    "noise_ball_mps": "noise_ball_mps",
     "noise_corr_s": "noise_corr_s",
     "bound_violations": "bound_violations",
     "bound_excess": "bound_excess",
 }
 #: sweeps of the perception errors: every method (the policy alone too) runs at every value
 NOISE_SWEEPS = ("noise_corr_s", "bound_violations", "bound_excess")
-#: the fields a TrialSpec copies from the ExperimentConfig as they are
-_SIM_FIELDS = (
-    "dynamics",
-    "vehicle",
-    "physics_hz",
-    "accel_limit_mps2",
-    "control_hz",
-    "track",
-    "policy",
-    "noise_model",
-    "noise_corr_s",
-    "bound_violations",
-    "bound_excess",
-    "body",
-)
 
 
-@dataclass(frozen=True)
-class ExperimentConfig:
-    """What ``sbc experiment`` runs (units in the names)."""
+@dataclass(frozen=True, kw_only=True)
+class SimSettings:
+    """The simulator's settings, the same in an ExperimentConfig and each of its TrialSpecs."""
 
-    tracks: int = 10
-    laps: int = 3
-    levels_m: tuple[float, ...] = (0.0, 0.5, 1.0, 1.5)
-    methods: tuple[str, ...] = ("nominal", "sbc", "sbc-uncertainty")
-    seed: int = 0
-    gamma_per_s: float = 10.0
-    radius_m: float = 0.3
-    alpha_mps: float = 5.0
-    body_radius_m: float = 0.25
-    lookahead: int = 1
-    sweep: tuple[str, tuple[float, ...]] | None = None
     #: the drone (sim/dynamics.py): "first-order" or "rotorpy", its vehicle, physics and control rates
     dynamics: str = "first-order"
     vehicle: str = "crazyflie"
@@ -108,6 +84,29 @@ class ExperimentConfig:
     #: the collision body ("sphere:R" or "box:SX,SY,SZ"); "" is a sphere of body_radius_m
     body: str = ""
 
+
+#: the fields a TrialSpec copies from the ExperimentConfig as they are
+_SIM_FIELDS = tuple(f.name for f in fields(SimSettings))
+
+
+@dataclass(frozen=True)
+class ExperimentConfig(SimSettings):
+    """What ``sbc experiment`` runs (units in the names; the simulator's settings are keywords only)."""
+
+    tracks: int = 10
+    laps: int = 3
+    levels_m: tuple[float, ...] = (0.0, 0.5, 1.0, 1.5)
+    methods: tuple[str, ...] = ("nominal", "sbc", "sbc-uncertainty")
+    seed: int = 0
+    gamma_per_s: float = 10.0
+    radius_m: float = 0.3
+    alpha_mps: float = 5.0
+    #: the filter's disturbance bound |w| <= dw (FilterConfig.noise_ball_mps), m/s
+    noise_ball_mps: float = 0.0
+    body_radius_m: float = 0.25
+    lookahead: int = 1
+    sweep: tuple[str, tuple[float, ...]] | None = None
+
     def __post_init__(self):
         if not (isinstance(self.tracks, int) and 1 <= self.tracks <= 10000):
             raise InputError(f"tracks must be a whole number >= 1, got {self.tracks}", parameter="tracks")
@@ -124,6 +123,9 @@ class ExperimentConfig:
             raise InputError(f"lookahead must be 1 or 2, got {self.lookahead}", parameter="lookahead")
         if not (self.body_radius_m > 0 and math.isfinite(self.body_radius_m)):
             raise InputError(f"body_radius_m must be > 0, got {self.body_radius_m}", parameter="body_radius_m")
+        from ..filter.barrier import FilterConfig
+
+        FilterConfig(self.gamma_per_s, self.radius_m, self.alpha_mps, noise_ball_mps=self.noise_ball_mps)
         if self.sweep is not None:
             name, values = self.sweep
             if name not in SWEEPABLE or not values:
@@ -144,6 +146,10 @@ class ExperimentConfig:
             from .dynamics import vehicle_params
 
             vehicle_params(self.vehicle)
+        if self.sweep is not None and self.sweep[0] not in NOISE_SWEEPS:
+            for v in self.sweep[1]:  # each filter setting of the grid is one FilterConfig accepts
+                c = replace(self, sweep=None, **{SWEEPABLE[self.sweep[0]]: v})
+                FilterConfig(c.gamma_per_s, c.radius_m, c.alpha_mps, noise_ball_mps=c.noise_ball_mps)
         if self.sweep is not None and self.sweep[0] in NOISE_SWEEPS:
             for v in self.sweep[1]:
                 _sim_config(replace(self, sweep=None, **{self.sweep[0]: v}), 1, 0.25).perception_noise()
@@ -154,7 +160,9 @@ class ExperimentConfig:
 
 
 @dataclass(frozen=True)
-class TrialSpec:
+class TrialSpec(SimSettings):
+    """One trial: a track of a level, a method, the filter's settings and the simulator's."""
+
     level_m: float
     level_index: int
     track_index: int
@@ -166,18 +174,7 @@ class TrialSpec:
     alpha_mps: float
     body_radius_m: float
     sweep_value: float | None = None
-    dynamics: str = "first-order"
-    vehicle: str = "crazyflie"
-    physics_hz: float = 100.0
-    accel_limit_mps2: float | None = 8.0
-    control_hz: float = 20.0
-    track: str = "loop"
-    policy: str = "pursuit"
-    noise_model: str = "uniform"
-    noise_corr_s: float = 0.0
-    bound_violations: float = 0.0
-    bound_excess: float = 0.5
-    body: str = ""
+    noise_ball_mps: float = 0.0
 
     @property
     def name(self) -> str:
@@ -273,7 +270,13 @@ def run_trial(spec: TrialSpec, maps: dict) -> TrialResult:
     if spec.method != "nominal":
         dmap = maps["raw" if spec.method == "sbc" else "inflated"]
         filt = SafetyFilter(
-            dmap, FilterConfig(gamma_per_s=spec.gamma_per_s, radius_m=spec.radius_m, alpha_mps=spec.alpha_mps)
+            dmap,
+            FilterConfig(
+                gamma_per_s=spec.gamma_per_s,
+                radius_m=spec.radius_m,
+                alpha_mps=spec.alpha_mps,
+                noise_ball_mps=spec.noise_ball_mps,
+            ),
         )
 
     def safe_command(state, obs, u_world):
@@ -349,6 +352,7 @@ def trial_specs(cfg: ExperimentConfig) -> list[TrialSpec]:
         gamma_per_s=cfg.gamma_per_s,
         radius_m=cfg.radius_m,
         alpha_mps=cfg.alpha_mps,
+        noise_ball_mps=cfg.noise_ball_mps,
         body_radius_m=cfg.body_radius_m,
         **{k: getattr(cfg, k) for k in _SIM_FIELDS},
     )
