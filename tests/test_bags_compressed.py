@@ -329,9 +329,14 @@ def test_a_zstd_bomb_is_refused_before_it_fills_the_disk(tmp_path, private_tmp):
 
 def test_the_file_limit_and_the_free_space_are_enforced(tmp_path, private_tmp, monkeypatch):
     bag = write_bag(tmp_path / "b", "mcap", "FILE")
-    monkeypatch.setattr(compression, "MIN_FREE_DISK_BYTES", 1 << 62)
-    with pytest.raises(LogError, match="cannot decompress it into .* free .*TMPDIR"):
-        read(bag)
+    with monkeypatch.context() as m:  # a large disk with 1 MiB free: below the 1 GiB reserve
+        m.setattr(
+            compression.shutil,
+            "disk_usage",
+            lambda _: shutil._ntuple_diskusage(1 << 40, (1 << 40) - (1 << 20), 1 << 20),
+        )
+        with pytest.raises(LogError, match="cannot decompress it into .* less than 1024 MiB free .*TMPDIR"):
+            read(bag)
     assert leftovers(private_tmp) == []
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "no such folder"))
     with pytest.raises(LogError, match="cannot make a temporary folder to decompress it in: .*TMPDIR"):
@@ -344,6 +349,26 @@ def test_the_file_limit_and_the_free_space_are_enforced(tmp_path, private_tmp, m
     message = write_bag(tmp_path / "m", "mcap", "MESSAGE")
     with pytest.raises(LogError, match="at most 1073741824 a message and 1000 the messages of the file together"):
         read(message)
+    assert leftovers(private_tmp) == []
+
+
+def test_a_small_filesystem_keeps_a_tenth_free_not_a_gibibyte(tmp_path, private_tmp, monkeypatch):
+    """A container's small /tmp (512 MiB) reads a small bag: the reserve is a tenth of it there, 1 GiB on a disk."""
+    assert compression.free_space_reserve(1 << 40) == compression.MIN_FREE_DISK_BYTES == 1 << 30
+    assert compression.free_space_reserve(512 << 20) == (512 << 20) // 10
+    bag = write_bag(tmp_path / "b", "mcap", "FILE")
+    plain = read(write_bag(tmp_path / "p", "mcap"))
+
+    def small(free_bytes):
+        return lambda _: shutil._ntuple_diskusage(512 << 20, (512 << 20) - free_bytes, free_bytes)
+
+    with monkeypatch.context() as m:
+        m.setattr(compression.shutil, "disk_usage", small(200 << 20))
+        assert np.array_equal(read(bag).cmd_velocity_mps, plain.cmd_velocity_mps)
+    with monkeypatch.context() as m:
+        m.setattr(compression.shutil, "disk_usage", small(40 << 20))
+        with pytest.raises(LogError, match="less than 51 MiB free"):
+            read(bag)
     assert leftovers(private_tmp) == []
 
 

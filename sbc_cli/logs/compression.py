@@ -21,7 +21,8 @@ Iron's and Jazzy's 8 and 9 alike):
 The limits are those of an MCAP chunk (:mod:`.chunks`), applied to a file: a storage file may
 not decompress to more than :data:`MAX_DECOMPRESSION_RATIO` times its compressed size (with a
 floor of ``MAX_RATIO_FLOOR_BYTES``, 1 MiB), nor to more than :data:`MAX_DECOMPRESSED_FILE_BYTES`;
-decompression stops when the temporary folder has less than :data:`MIN_FREE_DISK_BYTES` free.
+decompression stops when the temporary folder has less than :data:`MIN_FREE_DISK_BYTES` free (a
+tenth of its filesystem when that is less, :func:`free_space_reserve`).
 In MESSAGE mode a message may not declare more than ``MAX_CHUNK_BYTES`` (the bound of one record)
 nor more than the ratio times its compressed size, and the messages of a file together are
 bounded as the file would be. Breaking a limit, a frame that is not zstd, damaged or cut off, a
@@ -54,6 +55,7 @@ __all__ = [
     "decompressed_copy",
     "decompressed_head",
     "decompressed_limit",
+    "free_space_reserve",
     "is_zstd",
     "plain_name",
 ]
@@ -67,11 +69,17 @@ MAX_DECOMPRESSION_RATIO = MAX_CHUNK_RATIO
 #: ... nor to more than this: 64 chunks of the largest size read, far beyond a split file
 #: (``ros2 bag record --max-bag-size``) of any recording a replay reads.
 MAX_DECOMPRESSED_FILE_BYTES = 64 * MAX_CHUNK_BYTES
-#: Decompression of a file stops when its temporary folder has less than this free.
+#: Decompression of a file stops when its temporary folder has less than this free (or a tenth of
+#: its filesystem, if that is less: a container's small /tmp still reads a small bag).
 MIN_FREE_DISK_BYTES = 1 << 30
 _PIECE_BYTES = 1 << 20  # decompressed per read: bounded, whatever the frame header claims
 _DISK_CHECK_BYTES = 64 << 20  # the free space is checked every this many bytes written
 _SUFFIXES = (".zstd", ".zst")  # rosbag2's (".<compression_format>"), the zstd tool's
+
+
+def free_space_reserve(total_bytes: int) -> int:
+    """What decompression leaves free on a filesystem of ``total_bytes``: min(MIN_FREE_DISK_BYTES, total / 10)."""
+    return min(MIN_FREE_DISK_BYTES, total_bytes // 10)
 
 
 def _zstd():
@@ -201,8 +209,10 @@ def _decompress(path: Path, out: Path) -> None:
             try:
                 if written - checked_at >= _DISK_CHECK_BYTES or not checked_at:
                     checked_at = written
-                    if shutil.disk_usage(out.parent).free - len(piece) < MIN_FREE_DISK_BYTES:
-                        raise OSError(28, f"less than {MIN_FREE_DISK_BYTES >> 20} MiB free")
+                    usage = shutil.disk_usage(out.parent)
+                    reserve = free_space_reserve(usage.total)
+                    if usage.free - len(piece) < reserve:
+                        raise OSError(28, f"less than {reserve >> 20} MiB free")
                 dst.write(piece)
             except OSError as exc:
                 raise LogError(
