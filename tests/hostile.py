@@ -147,6 +147,16 @@ def assert_one_line_error(r: subprocess.CompletedProcess, *names: str, code: int
     return errors[0]
 
 
+def one_line_error(result, *names: str) -> str:
+    """A CliRunner ``result`` failed with one line of output, no traceback, naming each of ``names``; that line."""
+    assert result.exit_code != 0
+    text = result.output.strip()
+    assert len(text.splitlines()) == 1 and "Traceback" not in text, text
+    for name in names:
+        assert name in text, text
+    return text
+
+
 def assert_no_leftovers(folder: Path, *allowed: str) -> None:
     """Nothing but ``allowed`` names in ``folder``: no temporaries, no partial outputs."""
     left = sorted(p.name for p in Path(folder).iterdir() if p.name not in allowed)

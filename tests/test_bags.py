@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from hostile import one_line_error
 from ros_bags import (
     BAR_DRONE_M,
     BAR_GATE_M,
@@ -73,15 +74,6 @@ def check_bar(flight, n):
     np.testing.assert_array_equal(flight.pose_position_m, np.tile(BAR_DRONE_M, (n, 1)))
     np.testing.assert_array_equal(flight.gate_position_m, np.tile(BAR_GATE_M, (n, 1)))
     assert set(flight.gate_id.tolist()) == {0} and flight.cmd_frame == "world" and flight.gate_frame == "world"
-
-
-def one_line_error(result, *names):
-    assert result.exit_code != 0
-    text = result.output.strip()
-    assert len(text.splitlines()) == 1 and "Traceback" not in text, text
-    for name in names:
-        assert name in text, text
-    return text
 
 
 # --------------------------------------------------------------------------- what LOG may be

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import yaml
 import zstandard
+from hostile import one_line_error
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from ros_bags_tf import odometry, pose_stamped, tf_message, twist_stamped, typestore
@@ -130,15 +131,6 @@ def storage_file(folder: Path) -> Path:
 
 def run(*args):
     return CliRunner().invoke(app, [str(a) for a in args], terminal_width=250)
-
-
-def one_line_error(result, *names):
-    assert result.exit_code != 0
-    text = result.output.strip()
-    assert len(text.splitlines()) == 1 and "Traceback" not in text, text
-    for name in names:
-        assert name in text, text
-    return text
 
 
 def same_log(a, b):
