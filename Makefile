@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 SBC := $(BIN)/sbc
 
-.PHONY: demo test fuzz bench install clean
+.PHONY: demo test fuzz bench install clean interop
 
 $(BIN)/python:
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (Python 3.11 is required)"; exit 1; }
@@ -39,6 +39,12 @@ test: $(BIN)/python
 	$(BIN)/ruff format --check .
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
+
+# sbc's outputs read by the TypeScript readers Foxglove uses (node and npm needed; `make test` skips them)
+interop: $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	cd tests/interop && npm ci --no-audit --no-fund
+	$(BIN)/python -m pytest -q tests/test_interop.py
 
 # the byte-mutation fuzzers with a longer budget than CI's (SBC_FUZZ_EXAMPLES examples each)
 FUZZ_EXAMPLES ?= 20000

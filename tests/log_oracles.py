@@ -27,27 +27,22 @@ def _num(v):
 
 
 def diagnostics_payload(t, *, d_m, h, margin, modified, feasible, status, gate_id=-1) -> dict:
-    """An ``sbc.FilterDiagnostics`` message (non-finite numbers are null)."""
-    return {
-        "timestamp": _stamp(t),
-        "gate_id": int(gate_id),
-        "d_m": _num(d_m),
-        "h": _num(h),
-        "margin": _num(margin),
-        "modified": bool(modified),
-        "feasible": bool(feasible),
-        "status": str(status),
-    }
+    """An ``sbc.FilterDiagnostics`` message (a non-finite d_m, h or margin is unknown: absent)."""
+    out = {"timestamp": _stamp(t), "gate_id": int(gate_id)}
+    for key, value in (("d_m", d_m), ("h", h), ("margin", margin)):
+        if _num(value) is not None:
+            out[key] = _num(value)
+    return {**out, "modified": bool(modified), "feasible": bool(feasible), "status": str(status)}
 
 
 def arrow_scalar(x: float, y: float, z: float, arrow_time_s: float) -> tuple:
     """(length, shaft, head, qx, qy, qz, qw) of an arrow along (x, y, z): ``arrow_time_s`` ×
-    |v| long, a 0.15 m head (shorter arrows get a shaft and a head of their length each),
-    the quaternion half-way between +x and v."""
+    |v| long in all (shaft + head, as Foxglove draws an ArrowPrimitive), a 0.15 m head (a
+    shorter arrow is all head), the quaternion half-way between +x and v."""
     n = math.sqrt(x * x + y * y + z * z)
     length = n * arrow_time_s
-    shaft = max(length - 0.15, 0.0) if length > 0.15 else length
-    head = length if length < 0.15 else 0.15
+    shaft = max(length - 0.15, 0.0)
+    head = min(length, 0.15)
     if n < 1e-12:
         return length, shaft, head, 0.0, 0.0, 0.0, 1.0
     dx, dy, dz = x / n, y / n, z / n

@@ -1004,7 +1004,7 @@ def test_batched_writers_write_the_per_message_values(tmp_path, encoding):
         for i in range(len(t))
     ]
     assert diag == want
-    assert diag[0]["d_m"] is None and diag[1]["h"] is None and diag[2]["d_m"] == d[2]
+    assert "d_m" not in diag[0] and "h" not in diag[1] and diag[2]["d_m"] == d[2]
     arrows = [json.loads(x[2]) for x in _payloads(many, "/sbc/arrows")]
     assert arrows == [arrows_payload(t[i], origin[i], nominal[i], safe[i], frame_id="odom") for i in range(len(t))]
     if encoding == "json":
@@ -1022,10 +1022,10 @@ def test_batched_arrows_match_the_geometry(tmp_path):
         for entity, v in zip(entities, (nominal[i], safe[i]), strict=True):
             arrow = entity["arrows"][0]
             length = 0.5 * np.linalg.norm(v)
-            # as the per-message writer always did: an arrow shorter than the head (0.15 m)
-            # gets a shaft and a head of that length each
-            drawn = length if length > 0.15 else 2 * length
-            assert arrow["shaft_length"] + arrow["head_length"] == pytest.approx(drawn)
+            # Foxglove draws shaft + head: the arrow is as long as the distance flown in arrow_time_s
+            # (one shorter than the 0.15 m head is all head)
+            assert arrow["shaft_length"] + arrow["head_length"] == pytest.approx(length)
+            assert arrow["head_length"] == pytest.approx(min(length, 0.15))
             assert entity["metadata"][0]["value"] == f"{np.linalg.norm(v):.3f}"
             q = arrow["pose"]["orientation"]
             q = np.array([q["x"], q["y"], q["z"], q["w"]])

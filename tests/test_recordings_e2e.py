@@ -130,7 +130,7 @@ def _diagnostics(path):
         for _, channel, message in make_reader(f).iter_messages(topics=["/sbc/diagnostics"]):
             assert channel.message_encoding == "json"
             d = json.loads(message.data)
-            out.append((d["gate_id"], d["d_m"]))
+            out.append((d["gate_id"], d.get("d_m")))  # absent: unknown
     return out
 
 

@@ -383,8 +383,8 @@ def test_stale_gate_estimate_gives_no_row(tmp_path, replay_map):
     assert (np.linalg.norm(u[:15] - PATTERN[0], axis=1) > 1e-3).all()
     np.testing.assert_array_equal(u[15:], np.tile(PATTERN[0], (n - 15, 1)))
     diags = [json.loads(m.data) for *_, m in read_mcap(out)["/sbc/diagnostics"]]
-    assert all(d["d_m"] is None and d["h"] is None for d in diags[15:])  # no gate in view: unknown
-    assert all(d["d_m"] is not None for d in diags[:15])
+    assert all("d_m" not in d and "h" not in d for d in diags[15:])  # no gate in view: unknown, absent
+    assert all(d.get("d_m") is not None for d in diags[:15])
     assert [d["gate_id"] for d in diags] == [0] * 15 + [-1] * (n - 15)  # -1: no gate in view
     assert rep.checked_steps == 15 and rep.unchecked_steps["stale_gate_estimate"] == n - 15
     rep = replay_log(log, replay_map, max_age_s=0.1)

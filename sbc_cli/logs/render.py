@@ -28,6 +28,7 @@ __all__ = [
     "fixed_command_block",
     "float_texts",
     "int_texts",
+    "member_texts",
     "render_args",
     "str_texts",
     "table_texts",
@@ -35,10 +36,8 @@ __all__ = [
 
 # JSON payloads as templates: each %s is a field, filled with rendered texts
 CMD_JSON = '{"timestamp":{"sec":%s,"nsec":%s},"frame_id":%s,"linear":{"x":%s,"y":%s,"z":%s}}'
-DIAG_JSON = (
-    '{"timestamp":{"sec":%s,"nsec":%s},"gate_id":%s,"d_m":%s,"h":%s,"margin":%s,'
-    '"modified":%s,"feasible":%s,"status":%s}'
-)
+# d_m, h and margin are optional members (absent when unknown): their fields hold '"d_m":1.5,' or nothing
+DIAG_JSON = '{"timestamp":{"sec":%s,"nsec":%s},"gate_id":%s,%s%s%s"modified":%s,"feasible":%s,"status":%s}'
 _RED = {"r": 0.9, "g": 0.1, "b": 0.1, "a": 1.0}
 _GREEN = {"r": 0.1, "g": 0.8, "b": 0.2, "a": 1.0}
 
@@ -116,6 +115,34 @@ def float_texts(values) -> Texts:
     return Texts(text, np.append(first, len(text)).astype(np.int64), run)
 
 
+def member_texts(key: str, texts: Texts) -> Texts:
+    """``"key":text,`` per message, nothing where the text is ``null``: an optional JSON member.
+
+    JSON Schema readers that know one type per field (Foxglove's) take an absent member for
+    unknown; ``null`` would need ``"type": ["number", "null"]``, which they refuse.
+    """
+    prefix = np.frombuffer(json.dumps(key).encode() + b":", np.uint8)
+    lengths = np.diff(texts.offsets)
+    starts = texts.offsets[:-1]
+    null = np.frombuffer(b"null", np.uint8)
+    is_null = lengths == 4
+    if is_null.any():
+        at = starts[is_null][:, None] + np.arange(4)
+        is_null[is_null] = (texts.text[at] == null).all(axis=1)
+    size = np.where(is_null, 0, lengths + len(prefix) + 1)
+    new_off = np.concatenate([[0], np.cumsum(size)]).astype(np.int64)
+    out = np.empty(max(int(new_off[-1]), 1), np.uint8)
+    keep = ~is_null
+    begin = new_off[:-1][keep]
+    out[begin[:, None] + np.arange(len(prefix))] = prefix
+    n = lengths[keep]
+    entry = np.repeat(np.arange(len(n)), n)  # each kept text byte: its entry
+    within = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+    out[begin[entry] + len(prefix) + within] = texts.text[starts[keep][entry] + within]
+    out[begin + len(prefix) + n] = ord(",")
+    return Texts(out, new_off, texts.index)
+
+
 def str_texts(values, render) -> Texts:
     """``render(v)`` per value (k,), once per run of identical values."""
     firsts, run = _runs(values)
@@ -175,8 +202,9 @@ def arrow_geometry(v: np.ndarray, arrow_time_s: float):
         x, y, z = v[:, 0], v[:, 1], v[:, 2]
         n = np.sqrt(x * x + y * y + z * z)
         length = n * arrow_time_s
-        shaft = np.where(length > 0.15, np.maximum(length - 0.15, 0.0), length)
-        head = np.where(length < 0.15, length, 0.15)  # min(0.15, length)
+        # shaft + head = length (Foxglove draws both): a 0.15 m head, a shorter arrow is all head
+        shaft = np.maximum(length - 0.15, 0.0)
+        head = np.minimum(length, 0.15)
         # half-way quaternion between +x and d = v/|v|: (x × d, 1 + x·d), normalised
         dx, dy, dz = x / n, y / n, z / n
         qw = 1.0 + dx

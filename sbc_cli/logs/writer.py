@@ -34,6 +34,7 @@ from .render import (
     fixed_command_block,
     float_texts,
     int_texts,
+    member_texts,
     render_args,
     str_texts,
     table_texts,
@@ -641,7 +642,8 @@ class LogWriter:
         gate_id=-1,
         topic: str | None = None,
     ) -> None:
-        """Write k ``sbc.FilterDiagnostics`` messages (non-finite numbers become null).
+        """Write k ``sbc.FilterDiagnostics`` messages (a non-finite ``d_m``, ``h`` or ``margin`` is
+        unknown: the member is left out).
 
         Parameters
         ----------
@@ -663,7 +665,7 @@ class LogWriter:
             column = np.full(k, float(column)) if column.ndim == 0 else column.reshape(-1)
             if len(column) != k:
                 raise InputError(f"{name} has {len(column)} values for {k} messages")
-            columns.append(float_texts(column))
+            columns.append(member_texts(name, float_texts(column)))
         for name, values in (("modified", modified), ("feasible", feasible)):
             flags = np.asarray(_column(values, k, name, dtype=object), dtype=bool)
             columns.append(table_texts(["false", "true"], flags.astype(np.int64)))
