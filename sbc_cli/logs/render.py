@@ -36,8 +36,8 @@ __all__ = [
 
 # JSON payloads as templates: each %s is a field, filled with rendered texts
 CMD_JSON = '{"timestamp":{"sec":%s,"nsec":%s},"frame_id":%s,"linear":{"x":%s,"y":%s,"z":%s}}'
-# d_m, h and margin are optional members (absent when unknown): their fields hold '"d_m":1.5,' or nothing
-DIAG_JSON = '{"timestamp":{"sec":%s,"nsec":%s},"gate_id":%s,%s%s%s"modified":%s,"feasible":%s,"status":%s}'
+# d_m, h and margin are optional members (absent when unknown): two fields each, ',"d_m":' and the number, or nothing
+DIAG_JSON = '{"timestamp":{"sec":%s,"nsec":%s},"gate_id":%s%s%s%s%s%s%s,"modified":%s,"feasible":%s,"status":%s}'
 _RED = {"r": 0.9, "g": 0.1, "b": 0.1, "a": 1.0}
 _GREEN = {"r": 0.1, "g": 0.8, "b": 0.2, "a": 1.0}
 
@@ -115,32 +115,20 @@ def float_texts(values) -> Texts:
     return Texts(text, np.append(first, len(text)).astype(np.int64), run)
 
 
-def member_texts(key: str, texts: Texts) -> Texts:
-    """``"key":text,`` per message, nothing where the text is ``null``: an optional JSON member.
+def member_texts(key: str, values) -> tuple[Texts, Texts]:
+    """The two fields of an optional JSON member per float (k,): ``,"key":`` and the number,
+    or two empty texts where it is not finite (unknown: the member is left out).
 
     JSON Schema readers that know one type per field (Foxglove's) take an absent member for
     unknown; ``null`` would need ``"type": ["number", "null"]``, which they refuse.
     """
-    prefix = np.frombuffer(json.dumps(key).encode() + b":", np.uint8)
-    lengths = np.diff(texts.offsets)
-    starts = texts.offsets[:-1]
-    null = np.frombuffer(b"null", np.uint8)
-    is_null = lengths == 4
-    if is_null.any():
-        at = starts[is_null][:, None] + np.arange(4)
-        is_null[is_null] = (texts.text[at] == null).all(axis=1)
-    size = np.where(is_null, 0, lengths + len(prefix) + 1)
-    new_off = np.concatenate([[0], np.cumsum(size)]).astype(np.int64)
-    out = np.empty(max(int(new_off[-1]), 1), np.uint8)
-    keep = ~is_null
-    begin = new_off[:-1][keep]
-    out[begin[:, None] + np.arange(len(prefix))] = prefix
-    n = lengths[keep]
-    entry = np.repeat(np.arange(len(n)), n)  # each kept text byte: its entry
-    within = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
-    out[begin[entry] + len(prefix) + within] = texts.text[starts[keep][entry] + within]
-    out[begin + len(prefix) + n] = ord(",")
-    return Texts(out, new_off, texts.index)
+    v = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
+    known = np.isfinite(v)
+    numbers = float_texts(v)
+    # one more, empty, entry at the end of the table for the unknown ones
+    offsets = np.append(numbers.offsets, numbers.offsets[-1])
+    index = np.where(known, numbers.index, len(offsets) - 2)
+    return table_texts(["", f",{json.dumps(key)}:"], known.astype(np.int64)), Texts(numbers.text, offsets, index)
 
 
 def str_texts(values, render) -> Texts:

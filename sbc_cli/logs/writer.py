@@ -665,7 +665,7 @@ class LogWriter:
             column = np.full(k, float(column)) if column.ndim == 0 else column.reshape(-1)
             if len(column) != k:
                 raise InputError(f"{name} has {len(column)} values for {k} messages")
-            columns.append(member_texts(name, float_texts(column)))
+            columns.extend(member_texts(name, column))
         for name, values in (("modified", modified), ("feasible", feasible)):
             flags = np.asarray(_column(values, k, name, dtype=object), dtype=bool)
             columns.append(table_texts(["false", "true"], flags.astype(np.int64)))
