@@ -122,12 +122,6 @@ def flights(tmp_path_factory):
 
 NAMES = [f"writer-{e}-{c}" for e in ("json", "ros2") for c in ("zstd", "lz4", "none")]
 NAMES += ["simulate-json", "simulate-ros2", "replay-json", "replay-ros2", "experiment"]
-# ROS 2 logs with the filter's outputs still carry them as JSON channels (not yet fixed)
-_MIXED = pytest.mark.xfail(strict=True, reason="JSON channels in a ros2-profile file")
-
-
-def _mixed(names):
-    return [pytest.param(n, marks=_MIXED) if n.startswith("writer-ros2") or n == "replay-ros2" else n for n in names]
 
 
 def _plain(obj):
@@ -200,7 +194,7 @@ def read(flights):
     return get
 
 
-@pytest.mark.parametrize("name", _mixed(NAMES))
+@pytest.mark.parametrize("name", NAMES)
 def test_the_specification(flights, read, name):
     """Every index record says what the data section holds; the profile's rules are kept."""
     path = flights[name][0]
@@ -296,13 +290,27 @@ def test_the_values_are_what_was_written(flights, read, name):
     diag = msgs["/sbc/diagnostics"]
     assert len(diag) == len(times)
     for m, d, mod in zip(diag, want["d"], want["modified"], strict=True):
-        if math.isnan(d):
-            assert m.get("d_m") is None and m["status"] == "NO_GATE" and m["gate_id"] == -1
+        assert m["status"] == ("NO_GATE" if math.isnan(d) else "MODIFIED" if mod else "UNMODIFIED")
+        if math.isnan(d):  # unknown: NaN in CDR, left out in JSON
+            assert math.isnan(m["d_m"]) if ros else "d_m" not in m
+            assert m["gate_id"] == -1
         else:
             assert (m["d_m"], m["h"], m["margin"]) == (d, d * d - 0.09, d - 1.0)
             assert m["modified"] == bool(mod) and m["feasible"] is True and m["gate_id"] == 3
     arrows = msgs["/sbc/arrows"]
     for m, p, v in zip(arrows, want["pos"], want["vel"], strict=True):
+        if ros:  # visualization_msgs/MarkerArray: ARROW markers from tail to tip
+            nominal, safe = m["markers"]
+            assert (nominal["ns"], safe["ns"], nominal["type"], nominal["header"]["frame_id"]) == (
+                "cmd/nominal",
+                "cmd/safe",
+                0,
+                "world",
+            )
+            tail, tip = (np.array(_vec(q)) for q in nominal["points"])
+            assert tail.tolist() == p.tolist()
+            assert tip - tail == pytest.approx(0.25 * v)
+            continue
         nominal, safe = m["entities"]
         assert nominal["id"] == "cmd/nominal" and safe["id"] == "cmd/safe"
         assert _vec(nominal["arrows"][0]["pose"]["position"]) == p.tolist()
@@ -342,8 +350,11 @@ def _rosbags_read(path: Path) -> list:
 
 
 def _rosbags_plain(obj):
-    if hasattr(obj, "__dataclass_fields__"):
-        return {k: _rosbags_plain(getattr(obj, k)) for k in obj.__dataclass_fields__ if k != "__msgtype__"}
+    import dataclasses
+
+    if dataclasses.is_dataclass(obj):  # its fields, without the message's constants (upper case in ROS 2)
+        names = [f.name for f in dataclasses.fields(obj) if f.name != "__msgtype__" and not f.name.isupper()]
+        return {k: _rosbags_plain(getattr(obj, k)) for k in names}
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     if isinstance(obj, (list, tuple)):
@@ -351,7 +362,7 @@ def _rosbags_plain(obj):
     return obj
 
 
-@pytest.mark.parametrize("name", _mixed([n for n in NAMES if "ros2" in n]))
+@pytest.mark.parametrize("name", [n for n in NAMES if "ros2" in n])
 def test_rosbags_reads_the_ros2_outputs(flights, read, name):
     """rosbags' AnyReader (the rosbag2 reader in Python) opens every ROS 2 output and decodes
     every message to what mcap_ros2 decodes."""
@@ -361,7 +372,7 @@ def test_rosbags_reads_the_ros2_outputs(flights, read, name):
     key = lambda m: (m[1], m[0])  # noqa: E731 - both in log-time order; ties by topic
     for (topic, t, msg), (wtopic, wt, wmsg) in zip(sorted(got, key=key), sorted(want, key=key), strict=True):
         assert (topic, t) == (wtopic, wt)
-        assert _rosbags_plain(msg) == wmsg or topic in {w[0] for w in want if w[0] == topic and w[1] == t}
+        assert _same(_rosbags_plain(msg), wmsg), (topic, t)
 
 
 def test_rosbags_refuses_json_logs_by_profile(flights):

@@ -270,7 +270,8 @@ def test_official_reader_reads_our_logs(tmp_path, encoding):
         for schema, channel, message in reader.iter_messages():
             if channel.message_encoding == "cdr":
                 decoded = DecoderFactory().decoder_for("cdr", schema)(message.data)
-                assert hasattr(decoded, "header")
+                # a header, or the filter's outputs: diagnostics (a stamp) and arrows (markers with headers)
+                assert hasattr(decoded, "header") or hasattr(decoded, "stamp") or hasattr(decoded, "markers")
             else:
                 json.loads(message.data)
             n += 1
@@ -348,8 +349,11 @@ def test_copy_channels_and_add_filter_outputs(tmp_path, encoding):
     np.testing.assert_array_equal(safe.cmd_velocity_mps, 0.5 * flight.cmd_velocity_mps)
     info = inspect_log(out)
     topics = {c["topic"]: c for c in info["channels"]}
-    assert topics["/sbc/diagnostics"]["schema"] == "sbc.FilterDiagnostics"
-    assert topics["/sbc/arrows"]["schema"] == "foxglove.SceneUpdate"
+    ros = encoding == "ros2"  # every topic of a ROS 2 log is CDR
+    assert topics["/sbc/diagnostics"]["schema"] == (
+        "sbc_msgs/msg/FilterDiagnostics" if ros else "sbc.FilterDiagnostics"
+    )
+    assert topics["/sbc/arrows"]["schema"] == ("visualization_msgs/msg/MarkerArray" if ros else "foxglove.SceneUpdate")
     assert topics["/sbc/safe_cmd"]["message_count"] == N
 
 
@@ -986,6 +990,9 @@ def test_batched_writers_write_the_per_message_values(tmp_path, encoding):
     for topic in ("/sbc/safe_cmd", "/sbc/diagnostics", "/sbc/arrows"):
         a, b = _payloads(one, topic), _payloads(many, topic)
         assert len(a) == len(t) and a == b, topic
+    if encoding == "ros2":
+        _check_ros2_filter_outputs(many, t, origin, nominal, safe, d, h, margin, modified, feasible, status)
+        return
     for topic, schema in (("/sbc/diagnostics", "sbc.FilterDiagnostics"), ("/sbc/arrows", "foxglove.SceneUpdate")):
         for _, _, data in _payloads(many, topic):
             assert not _validate(json.loads(data), load_schema(schema))
@@ -1010,6 +1017,28 @@ def test_batched_writers_write_the_per_message_values(tmp_path, encoding):
     if encoding == "json":
         commands = [json.loads(x[2]) for x in _payloads(many, "/sbc/safe_cmd")]
         assert commands == [command_payload(t[i], safe[i], "body") for i in range(len(t))]
+
+
+def _check_ros2_filter_outputs(path, t, origin, nominal, safe, d, h, margin, modified, feasible, status):
+    """The CDR diagnostics and arrow markers of a ROS 2 log, decoded by mcap_ros2, hold the values."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(path, "rb") as f:
+        msgs = {}
+        for _, channel, _, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            msgs.setdefault(channel.topic, []).append(m)
+    for i, m in enumerate(msgs["/sbc/diagnostics"]):
+        assert (m.stamp.sec * 10**9 + m.stamp.nanosec, m.gate_id, m.status) == (t[i], i % 8, status[i])
+        assert (m.modified, m.feasible) == (modified[i], feasible[i])
+        for got, want in ((m.d_m, d[i]), (m.h, h[i]), (m.margin, margin[i])):
+            assert got == want or (np.isnan(got) and np.isnan(want))  # NaN: unknown (and -inf as it is)
+    for i, m in enumerate(msgs["/sbc/arrows"]):
+        for marker, v, ns in zip(m.markers, (nominal[i], safe[i]), ("cmd/nominal", "cmd/safe"), strict=True):
+            assert (marker.ns, marker.type, marker.header.frame_id) == (ns, 0, "odom")
+            tail, tip = (np.array([p.x, p.y, p.z]) for p in marker.points)
+            assert tail.tolist() == origin[i].tolist()
+            np.testing.assert_allclose(tip - tail, 0.25 * v, atol=1e-12)
 
 
 def test_batched_arrows_match_the_geometry(tmp_path):

@@ -122,15 +122,17 @@ def gate_map(tmp_path_factory):
 
 
 def _diagnostics(path):
-    """(gate_id, d_m) of every /sbc/diagnostics message, read by mcap's own reader (JSON, as sbc writes them)."""
+    """(gate_id, d_m) of every /sbc/diagnostics message, read by mcap's own reader and mcap_ros2's decoder
+    (a replay of a ROS 2 bag writes them in CDR, as every other topic: sbc_msgs/msg/FilterDiagnostics)."""
     from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
 
     out = []
     with open(path, "rb") as f:
-        for _, channel, message in make_reader(f).iter_messages(topics=["/sbc/diagnostics"]):
-            assert channel.message_encoding == "json"
-            d = json.loads(message.data)
-            out.append((d["gate_id"], d.get("d_m")))  # absent: unknown
+        for schema, channel, message in make_reader(f).iter_messages(topics=["/sbc/diagnostics"]):
+            assert channel.message_encoding == "cdr" and schema.name == "sbc_msgs/msg/FilterDiagnostics"
+            d = DecoderFactory().decoder_for("cdr", schema)(message.data)
+            out.append((d.gate_id, d.d_m))
     return out
 
 
@@ -206,10 +208,14 @@ def test_a_tree_rooted_in_map_gives_the_arrows_in_map(tmp_path, gate_map):
     r, out, rep = _replay(tmp_path, bag, gate_map, "--pose-frame", "base_link", "--gate-frames", "gate_*")
     assert r.exit_code == 0, r.output
     _check_distances(out, json.loads(rep.read_text()))
-    with open(out, "rb") as f:
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(out, "rb") as f:  # visualization_msgs/msg/MarkerArray, as a ROS 2 bag's replay writes them
         frames = {
-            e["frame_id"]
-            for _, _, m in make_reader(f).iter_messages(topics=["/sbc/arrows"])
-            for e in json.loads(m.data)["entities"]
+            marker.header.frame_id
+            for _, _, _, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                topics=["/sbc/arrows"]
+            )
+            for marker in m.markers
         }
     assert frames == {"map"}

@@ -260,7 +260,10 @@ def test_ros2_synthetic_log_matches_json(tmp_path, replay_map):
     assert s_out.name == s_in.name == "geometry_msgs/msg/TwistStamped"
     assert s_out.encoding == s_in.encoding == "ros2msg" and s_out.data == s_in.data
     assert c_out.message_encoding == c_in.message_encoding == "cdr"
-    assert got["/sbc/diagnostics"][0][1].message_encoding == "json"
+    # every topic CDR: rosbag2 plays no file of mixed encodings
+    assert {c.message_encoding for _, c, _ in (m[0] for m in got.values())} == {"cdr"}
+    assert got["/sbc/diagnostics"][0][0].name == "sbc_msgs/msg/FilterDiagnostics"
+    assert got["/sbc/arrows"][0][0].name == "visualization_msgs/msg/MarkerArray"
     for topic, msgs in src.items():
         assert len(got[topic]) == len(msgs)
 

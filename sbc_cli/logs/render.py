@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import re
+import struct
 from functools import cache, lru_cache
 from typing import NamedTuple
 
@@ -25,6 +26,8 @@ __all__ = [
     "arrows_template",
     "cdr_block",
     "cdr_columns_block",
+    "diagnostics_cdr_columns",
+    "markers_cdr_block",
     "fixed_command_block",
     "float_texts",
     "int_texts",
@@ -223,10 +226,11 @@ def cdr_block(encode, build, secs, nsecs, v) -> tuple[np.ndarray, np.ndarray] | 
 
 # per column kind: a probe value (distinctive bytes) and a check value
 _PROBES = {
-    "<i4": ((0x13572468, 7),),
-    "<u4": ((0x0ACE1357, 999_999_999),),
+    "<i4": ((0x13572468, 7), (0x24681357, 11)),
+    "<u4": ((0x0ACE1357, 999_999_999), (0x0BDF2468, 123_456_789)),
     "<u8": ((0x0123456789ABCDEF, 1_700_000_000_123_456),),
-    "<f8": ((1234.5678901234567, 0.1), (-9876.543210987654, -2.5), (3.3333333333333335e-7, 1e300)),
+    "<f8": ((1234.5678901234567, 0.1), (-9876.543210987654, -2.5), (3.3333333333333335e-7, 1e300))
+    + tuple((4321.123456789012 + 1111.0625 * j, -0.75 * j) for j in range(1, 10)),
     "<f4": ((1234.5677, 0.1), (-9876.543, -2.5), (3.3333e-7, 1e30)),
 }
 
@@ -312,4 +316,121 @@ def fixed_command_block(kind: str, encoder, times_ns: np.ndarray, v: np.ndarray)
     block = cdr_columns_block(encoder, build, kinds, columns) if len(times_ns) > 8 else None
     if block is None:  # few messages, or an odd layout
         block = payload_block([encoder(build(*row)) for row in zip(*(np.asarray(c).tolist() for c in columns))])
+    return block
+
+
+# sbc_msgs/msg/FilterDiagnostics in CDR (little-endian): the encapsulation header, then a fixed
+# part up to ``feasible`` (padded to 4 for the string's length) and ``status`` (uint32 length, text, NUL)
+_DIAG_CDR = np.dtype(
+    {
+        "names": ["sec", "nanosec", "gate_id", "d_m", "h", "margin", "modified", "feasible"],
+        "formats": ["<i4", "<u4", "<i4", "<f8", "<f8", "<f8", "u1", "u1"],
+        "offsets": [4, 8, 12, 20, 28, 36, 44, 45],
+        "itemsize": 48,
+    }
+)
+#: the template of a CDR diagnostics payload: the fixed part, the status
+DIAG_CDR_TEMPLATE = "%s%s"
+
+
+def _diagnostics_message(row, status: str) -> dict:
+    sec, nanosec, gate_id, d_m, h, margin, modified, feasible = row
+    return {
+        "stamp": {"sec": int(sec), "nanosec": int(nanosec)},
+        "gate_id": int(gate_id),
+        "d_m": float(d_m),
+        "h": float(h),
+        "margin": float(margin),
+        "modified": bool(modified),
+        "feasible": bool(feasible),
+        "status": status,
+    }
+
+
+def diagnostics_cdr_columns(encode, columns, names: list[str], code) -> tuple[list[Texts] | None, list]:
+    """The :data:`DIAG_CDR_TEMPLATE` fields of k ``sbc_msgs/msg/FilterDiagnostics`` (``columns``: sec,
+    nanosec, gate_id, d_m, h, margin, modified, feasible, each (k,); status ``names[code[i]]``),
+    or None when the layout is in doubt; and the messages as dicts for encoding one by one then.
+
+    The fixed part is filled from the layout, the status is a table; the first and last
+    messages are checked against ``encode`` (mcap_ros2's encoder).
+    """
+    k = len(code)
+    out = np.zeros(k, _DIAG_CDR)
+    for name, column in zip(_DIAG_CDR.names, columns, strict=True):
+        out[name] = column
+    raw = out.view(np.uint8).reshape(k, _DIAG_CDR.itemsize)
+    raw[:, 1] = 1  # CDR, little-endian
+    texts = [n.encode() for n in names]
+    strings = [struct.pack("<I", len(t) + 1) + t + b"\0" for t in texts]
+
+    def message(i):
+        return _diagnostics_message(out[i].tolist(), names[int(code[i])])
+
+    fixed = Texts(raw.reshape(-1), np.arange(k + 1, dtype=np.int64) * _DIAG_CDR.itemsize, np.arange(k))
+    raw_strings = np.frombuffer(b"".join(strings) or b"\0", np.uint8)
+    status = Texts(raw_strings, np.cumsum([0, *map(len, strings)]).astype(np.int64), np.asarray(code, np.int64))
+    try:
+        secs = columns[0]
+        ok = k == 0 or (
+            secs.min() >= -(2**31)
+            and secs.max() < 2**31
+            and all(raw[i].tobytes() + strings[int(code[i])] == encode(message(i)) for i in {0, k - 1})
+        )
+    except Exception:  # noqa: BLE001 - whatever the encoder did: encode each message, it says what is wrong
+        ok = False
+    return ([fixed, status] if ok else None), (None if ok else [message(i) for i in range(k)])
+
+
+def _markers(frame_id: str):
+    """build(*columns) of a ``visualization_msgs/msg/MarkerArray`` with two ARROW markers (points
+    form: tail, tip), ``cmd/nominal`` red and ``cmd/safe`` green; columns per marker: sec, nanosec,
+    tail x y z, tip x y z."""
+
+    def marker(ns: str, color: dict, sec, nanosec, *xyz) -> dict:
+        return {
+            "header": {"stamp": {"sec": sec, "nanosec": nanosec}, "frame_id": frame_id},
+            "ns": ns,
+            "id": 0,
+            "type": 0,  # ARROW
+            "action": 0,  # ADD
+            "pose": {
+                "position": {"x": 0.0, "y": 0.0, "z": 0.0},
+                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+            },
+            "scale": {"x": 0.04, "y": 0.1, "z": 0.15},  # shaft diameter, head diameter, head length
+            "color": color,
+            "lifetime": {"sec": 0, "nanosec": 0},
+            "frame_locked": False,
+            "points": [{"x": xyz[0], "y": xyz[1], "z": xyz[2]}, {"x": xyz[3], "y": xyz[4], "z": xyz[5]}],
+            "colors": [],
+            "texture_resource": "",
+            "texture": {"header": {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": ""}, "format": "", "data": b""},
+            "uv_coordinates": [],
+            "text": "",
+            "mesh_resource": "",
+            "mesh_file": {"filename": "", "data": b""},
+            "mesh_use_embedded_materials": False,
+        }
+
+    def build(*c) -> dict:
+        return {"markers": [marker("cmd/nominal", _RED, *c[:8]), marker("cmd/safe", _GREEN, *c[8:])]}
+
+    return build
+
+
+def markers_cdr_block(encode, frame_id: str, secs, nsecs, origin, nominal_tip, safe_tip):
+    """(payloads, offsets) of k arrow MarkerArrays (see :func:`_markers`): tails ``origin`` (k, 3),
+    tips (k, 3) of the nominal and the safe arrow, in ``frame_id``."""
+    from .mcap_writer import payload_block
+
+    build = _markers(frame_id)
+    kinds = ("<i4", "<u4") + ("<f8",) * 6
+    columns = []
+    for tip in (nominal_tip, safe_tip):
+        columns += [secs, nsecs, *origin.T, *tip.T]
+    block = cdr_columns_block(encode, build, kinds * 2, columns) if len(secs) > 8 else None
+    if block is None:  # few messages, or an odd layout
+        rows = zip(*(np.asarray(c).tolist() for c in columns))
+        block = payload_block([encode(build(*row)) for row in rows])
     return block

@@ -17,6 +17,7 @@ __all__ = [
     "JSON_SCHEMAS",
     "ROLE_TYPES",
     "ROS2_MSGDEFS",
+    "OUTPUT_MSGDEFS",
     "PX4_TYPES",
     "canonical_type",
     "command_frame",
@@ -109,6 +110,41 @@ ROS2_MSGDEFS = {
         _VEC3,
     ),
 }
+
+# the filter's outputs in ROS 2 logs: rosbag2 plays a file only when every topic is CDR
+_MARKER = (
+    "MSG: visualization_msgs/Marker\n"
+    "int32 ARROW=0\nint32 ADD=0\nint32 DELETE=2\nint32 DELETEALL=3\n"
+    "std_msgs/Header header\nstring ns\nint32 id\nint32 type\nint32 action\n"
+    "geometry_msgs/Pose pose\ngeometry_msgs/Vector3 scale\nstd_msgs/ColorRGBA color\n"
+    "builtin_interfaces/Duration lifetime\nbool frame_locked\n"
+    "geometry_msgs/Point[] points\nstd_msgs/ColorRGBA[] colors\n"
+    "string texture_resource\nsensor_msgs/CompressedImage texture\nUVCoordinate[] uv_coordinates\n"
+    "string text\nstring mesh_resource\nMeshFile mesh_file\nbool mesh_use_embedded_materials\n"
+)
+#: the ROS 2 definitions of the filter's outputs (written, never read as a role)
+OUTPUT_MSGDEFS = {}
+OUTPUT_MSGDEFS["sbc_msgs/msg/FilterDiagnostics"] = (
+    "# What the safety filter did at one step (sbc, docs/log-format.md); NaN: unknown\n"
+    "builtin_interfaces/Time stamp\nint32 gate_id\nfloat64 d_m\nfloat64 h\nfloat64 margin\n"
+    "bool modified\nbool feasible\nstring status\n" + _SEP + "\n" + _TIME
+)
+# visualization_msgs as of ROS 2 Iron and later (Jazzy, the LTS; Humble's Marker lacks the texture and mesh_file fields)
+OUTPUT_MSGDEFS["visualization_msgs/msg/MarkerArray"] = _msgdef(
+    "Marker[] markers\n",
+    _MARKER,
+    _HEADER,
+    _TIME,
+    _POSE,
+    _POINT,
+    _QUAT,
+    _VEC3,
+    "MSG: std_msgs/ColorRGBA\nfloat32 r\nfloat32 g\nfloat32 b\nfloat32 a\n",
+    "MSG: builtin_interfaces/Duration\nint32 sec\nuint32 nanosec\n",
+    "MSG: sensor_msgs/CompressedImage\nstd_msgs/Header header\nstring format\nuint8[] data\n",
+    "MSG: visualization_msgs/UVCoordinate\nfloat32 u\nfloat32 v\n",
+    "MSG: visualization_msgs/MeshFile\nstring filename\nuint8[] data\n",
+)
 
 #: the px4_msgs types read (NED world, FRD body; converted to ENU / FLU by :mod:`sbc_cli.frames`)
 PX4_TYPES = ("px4_msgs/msg/TrajectorySetpoint", "px4_msgs/msg/VehicleOdometry")

@@ -26,20 +26,23 @@ from .copy import LogCopier
 from .mcap_writer import McapWriter, payload_block
 from .render import (
     CMD_JSON,
+    DIAG_CDR_TEMPLATE,
     DIAG_JSON,
     Texts,
     arrow_geometry,
     arrows_template,
     cdr_block,
+    diagnostics_cdr_columns,
     fixed_command_block,
     float_texts,
     int_texts,
+    markers_cdr_block,
     member_texts,
     render_args,
     str_texts,
     table_texts,
 )
-from .schemas import BOUNDS_METADATA, ROS2_MSGDEFS, canonical_type, schema_bytes
+from .schemas import BOUNDS_METADATA, OUTPUT_MSGDEFS, ROS2_MSGDEFS, canonical_type, schema_bytes
 from .types import DEFAULT_OUTPUTS, DEFAULT_TOPICS, ChannelInfo, LogMessage, LogTopics, OutputTopics
 
 #: command types the writer writes (``like`` an input command channel of one of them)
@@ -52,6 +55,10 @@ COMMAND_TYPES = (
 )
 
 __all__ = ["LogWriter"]
+
+#: the ROS 2 types of the filter's outputs in a ROS 2 log (JSON logs: sbc.FilterDiagnostics, foxglove.SceneUpdate)
+DIAGNOSTICS_TYPE = "sbc_msgs/msg/FilterDiagnostics"
+ARROWS_TYPE = "visualization_msgs/msg/MarkerArray"
 
 _NS = 1_000_000_000
 
@@ -643,7 +650,8 @@ class LogWriter:
         topic: str | None = None,
     ) -> None:
         """Write k ``sbc.FilterDiagnostics`` messages (a non-finite ``d_m``, ``h`` or ``margin`` is
-        unknown: the member is left out).
+        unknown: the member is left out); in a ROS 2 log ``sbc_msgs/msg/FilterDiagnostics`` (CDR,
+        NaN: unknown).
 
         Parameters
         ----------
@@ -659,26 +667,39 @@ class LogWriter:
         times, secs, nsecs = _stamps(times_ns)
         k = len(times)
         gate_ids = _column(gate_id, k, "gate_id", dtype=np.int64)
-        columns = [int_texts(secs), int_texts(nsecs), int_texts(gate_ids)]
+        numbers, flags = [], []
         for name, values in (("d_m", d_m), ("h", h), ("margin", margin)):
             column = np.asarray(values, dtype=float)
             column = np.full(k, float(column)) if column.ndim == 0 else column.reshape(-1)
             if len(column) != k:
                 raise InputError(f"{name} has {len(column)} values for {k} messages")
-            columns.extend(member_texts(name, column))
+            numbers.append(column)
         for name, values in (("modified", modified), ("feasible", feasible)):
-            flags = np.asarray(_column(values, k, name, dtype=object), dtype=bool)
-            columns.append(table_texts(["false", "true"], flags.astype(np.int64)))
+            flags.append(np.asarray(_column(values, k, name, dtype=object), dtype=bool))
         if isinstance(status, str):
-            columns.append(table_texts([json.dumps(status)], np.zeros(k, np.int64)))
+            names, code = np.array([status]), np.zeros(k, np.int64)
         else:
             if not (isinstance(status, np.ndarray) and status.dtype.kind == "U"):
                 status = np.array([str(s) for s in status], dtype=str)
             if len(status) != k:
                 raise InputError(f"status has {len(status)} values for {k} messages")
             names, code = np.unique(status.reshape(-1), return_inverse=True)
-            columns.append(table_texts([json.dumps(n) for n in names.tolist()], code))
-        channel_id = self._json_channel(topic or self.outputs.diagnostics, "sbc.FilterDiagnostics")
+        topic = topic or self.outputs.diagnostics
+        if self._ros:  # CDR, as every topic of a ROS 2 log (rosbag2 plays no file of mixed encodings)
+            encoder, channel_id = self._ros_channel(topic, DIAGNOSTICS_TYPE, OUTPUT_MSGDEFS[DIAGNOSTICS_TYPE])
+            fixed = [secs, nsecs, np.asarray(gate_ids), *numbers, *flags]
+            fields, messages = diagnostics_cdr_columns(encoder, fixed, names.tolist(), code)
+            if fields is None:
+                self._add_payloads(channel_id, topic, times, *payload_block([encoder(m) for m in messages]))
+            else:
+                self._add_rendered(channel_id, topic, times, DIAG_CDR_TEMPLATE, fields)
+            return
+        columns = [int_texts(secs), int_texts(nsecs), int_texts(gate_ids)]
+        for name, column in zip(("d_m", "h", "margin"), numbers, strict=True):
+            columns.extend(member_texts(name, column))
+        columns += [table_texts(["false", "true"], f.astype(np.int64)) for f in flags]
+        columns.append(table_texts([json.dumps(n) for n in names.tolist()], code))
+        channel_id = self._json_channel(topic, "sbc.FilterDiagnostics")
         self._add_rendered(channel_id, channel_id, times, DIAG_JSON, columns)
 
     def write_scene_arrows_batch(
@@ -692,8 +713,8 @@ class LogWriter:
         arrow_time_s: float = 0.25,
         topic: str | None = None,
     ) -> None:
-        """Write k ``foxglove.SceneUpdate`` messages with the nominal (red) and safe (green)
-        commands as arrows.
+        """Write k ``foxglove.SceneUpdate`` messages (ROS 2 logs: ``visualization_msgs/msg/MarkerArray``,
+        ARROW markers from tail to tip) with the nominal (red) and safe (green) commands as arrows.
 
         Arrows start at ``origins_m`` (k, 3) and point along the velocities ``nominal_mps``,
         ``safe_mps`` (k, 3) m/s, given in ``frame_id``; an arrow is ``arrow_time_s`` × |v| long
@@ -710,6 +731,16 @@ class LogWriter:
         arrow_time_s = float(arrow_time_s)
         if k and arrow_time_s == 0.0:
             raise ZeroDivisionError("float division by zero")  # the speed, length / time
+        if self._ros:  # CDR markers, as every topic of a ROS 2 log (rosbag2 plays no file of mixed encodings)
+            v = [_rows(x, k, 3, n) for n, x in (("nominal_mps", nominal_mps), ("safe_mps", safe_mps))]
+            encoder, channel_id = self._ros_channel(topic, ARROWS_TYPE, OUTPUT_MSGDEFS[ARROWS_TYPE])
+            for values in (origin, *v):
+                self._refuse_non_finite(topic, values)
+            tips = [origin + arrow_time_s * x for x in v]
+            self._add_payloads(
+                channel_id, topic, times, *markers_cdr_block(encoder, frame_id, secs, nsecs, origin, *tips)
+            )
+            return
         for name, velocity in (("nominal_mps", nominal_mps), ("safe_mps", safe_mps)):
             length, shaft, head, quat = arrow_geometry(_rows(velocity, k, 3, name), arrow_time_s)
             rows.append(np.column_stack([quat, shaft, head]))
