@@ -203,8 +203,8 @@ def test_the_specification(flights, read, name):
     channels = []
     for ch in r["summary"].channels.values():
         s = r["summary"].schemas.get(ch.schema_id)
+        assert s is not None, f"{ch.topic} has no schema"  # rosbag2: "Could not find schema for topic"
         channels.append((ch.topic, ch.message_encoding, s.name, s.encoding, s.data))
-        assert s is not None, f"{ch.topic} has no schema"
     assert profile_problems(r["header"].profile, channels) == []
     # publish time: when the message was sent; sbc writes the log time (the spec's "if not available")
     for _topic, _seq, log_time, publish_time, _ in r["messages"]:
