@@ -1406,3 +1406,32 @@ def test_reading_in_a_forked_child_after_the_parent_read(tmp_path, monkeypatch):
 
 def _poses_read(path):
     return len(read_log(path).pose_time_ns)
+
+
+def test_cdr_diagnostics_are_the_encoders_bytes_or_fall_back_to_it():
+    """The in-place CDR diagnostics are taken only when they are mcap_ros2's bytes; otherwise every
+    message goes to the encoder (a layout in doubt, a time past int32 seconds)."""
+    from sbc_cli.logs._ros2compat import cdr_encoder
+    from sbc_cli.logs.render import DIAG_CDR_TEMPLATE, diagnostics_cdr_columns, render_args
+    from sbc_cli.logs.schemas import OUTPUT_MSGDEFS
+
+    kind = "sbc_msgs/msg/FilterDiagnostics"
+    encode = cdr_encoder(kind, OUTPUT_MSGDEFS[kind])
+    nan = float("nan")
+    cols = [
+        np.array(c) for c in ([1, 2], [0, 5], [3, -1], [1.0, nan], [2.0, nan], [0.5, nan], [True, False], [True, True])
+    ]
+    names, code = ["MODIFIED", "NO_GATE"], np.array([0, 1])
+    fields, messages = diagnostics_cdr_columns(encode, cols, names, code)
+    assert fields is not None and messages is None
+    pieces, piece_off, table, table_off, index = render_args(DIAG_CDR_TEMPLATE, fields)
+    for i, (status, gate) in enumerate(((names[0], 3), (names[1], -1))):
+        got = b"".join(table[table_off[e] : table_off[e + 1]].tobytes() for e in index[:, i])
+        m = {"stamp": {"sec": i + 1, "nanosec": [0, 5][i]}, "gate_id": gate, "status": status}
+        m |= {"d_m": [1.0, nan][i], "h": [2.0, nan][i], "margin": [0.5, nan][i], "modified": i == 0, "feasible": True}
+        assert got == encode(m)
+    fields, messages = diagnostics_cdr_columns(lambda m: b"not the layout", cols, names, code)
+    assert fields is None and [m["status"] for m in messages] == names and messages[1]["gate_id"] == -1
+    late = [np.array([2**31, 0]), *cols[1:]]
+    fields, messages = diagnostics_cdr_columns(encode, late, names, code)
+    assert fields is None and messages[0]["stamp"]["sec"] == 2**31  # the encoder says what is wrong

@@ -364,8 +364,8 @@ def diagnostics_cdr_columns(encode, columns, names: list[str], code) -> tuple[li
     texts = [n.encode() for n in names]
     strings = [struct.pack("<I", len(t) + 1) + t + b"\0" for t in texts]
 
-    def message(i):
-        return _diagnostics_message(out[i].tolist(), names[int(code[i])])
+    def message(i):  # from the columns themselves: the layout's int32 would wrap a time past 2038
+        return _diagnostics_message([c[i] for c in columns], names[int(code[i])])
 
     fixed = Texts(raw.reshape(-1), np.arange(k + 1, dtype=np.int64) * _DIAG_CDR.itemsize, np.arange(k))
     raw_strings = np.frombuffer(b"".join(strings) or b"\0", np.uint8)
