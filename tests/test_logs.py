@@ -1435,3 +1435,13 @@ def test_cdr_diagnostics_are_the_encoders_bytes_or_fall_back_to_it():
     late = [np.array([2**31, 0]), *cols[1:]]
     fields, messages = diagnostics_cdr_columns(encode, late, names, code)
     assert fields is None and messages[0]["stamp"]["sec"] == 2**31  # the encoder says what is wrong
+
+
+def test_cdr_arrows_past_int32_seconds_are_refused_not_wrapped(tmp_path):
+    """A batch of arrow markers whose stamps do not fit int32 seconds goes to the encoder, which
+    refuses it, instead of being filled in place with wrapped seconds."""
+    import struct
+
+    t = (np.arange(20) + 2**31) * 10**9
+    with pytest.raises(struct.error), LogWriter(tmp_path / "late.mcap", "ros2") as w:
+        w.write_scene_arrows_batch(t, np.zeros((20, 3)), np.ones((20, 3)), np.ones((20, 3)))

@@ -429,7 +429,9 @@ def markers_cdr_block(encode, frame_id: str, secs, nsecs, origin, nominal_tip, s
     columns = []
     for tip in (nominal_tip, safe_tip):
         columns += [secs, nsecs, *origin.T, *tip.T]
-    block = cdr_columns_block(encode, build, kinds * 2, columns) if len(secs) > 8 else None
+    # the layout's int32 would wrap a time past 2038: such a batch goes to the encoder, which refuses it
+    in_range = len(secs) > 8 and secs.min() >= -(2**31) and secs.max() < 2**31
+    block = cdr_columns_block(encode, build, kinds * 2, columns) if in_range else None
     if block is None:  # few messages, or an odd layout
         rows = zip(*(np.asarray(c).tolist() for c in columns))
         block = payload_block([encode(build(*row)) for row in rows])
