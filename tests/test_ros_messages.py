@@ -250,13 +250,11 @@ def test_px4_replay_writes_a_trajectory_setpoint_in_ned(tmp_path, gate_map, dmap
         assert np.isnan(list(m.position)).all() and math.isnan(m.yaw)
     assert [m.timestamp for _, _, m in safe] == [t // 1000 for t in TIMES]
     # the distance the filter reports is the map's at the drone's true ENU position: a frame error shows
-    from mcap.reader import make_reader
-
-    with open(out, "rb") as f:
-        diag = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/sbc/diagnostics"])]
+    diag = read_decoded(out, "/sbc/diagnostics")  # CDR (sbc_msgs/msg/FilterDiagnostics), as every topic here
+    assert {s for s, _, _ in diag} == {"sbc_msgs/msg/FilterDiagnostics"}
     d_true = float(dmap.sample(x32 - GATE, certified=True).distance)
     assert d_true < 1.0  # the drone is in front of the bar, well inside the map
-    np.testing.assert_allclose([p["d_m"] for p in diag], d_true, rtol=0, atol=1e-12)
+    np.testing.assert_allclose([m.d_m for _, _, m in diag], d_true, rtol=0, atol=1e-12)
 
 
 def test_px4_unknown_pose_frame_is_skipped_and_counted(tmp_path):
