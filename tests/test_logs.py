@@ -270,7 +270,8 @@ def test_official_reader_reads_our_logs(tmp_path, encoding):
         for schema, channel, message in reader.iter_messages():
             if channel.message_encoding == "cdr":
                 decoded = DecoderFactory().decoder_for("cdr", schema)(message.data)
-                assert hasattr(decoded, "header")
+                # a header, or the filter's outputs: diagnostics (a stamp) and arrows (markers with headers)
+                assert hasattr(decoded, "header") or hasattr(decoded, "stamp") or hasattr(decoded, "markers")
             else:
                 json.loads(message.data)
             n += 1
@@ -348,8 +349,11 @@ def test_copy_channels_and_add_filter_outputs(tmp_path, encoding):
     np.testing.assert_array_equal(safe.cmd_velocity_mps, 0.5 * flight.cmd_velocity_mps)
     info = inspect_log(out)
     topics = {c["topic"]: c for c in info["channels"]}
-    assert topics["/sbc/diagnostics"]["schema"] == "sbc.FilterDiagnostics"
-    assert topics["/sbc/arrows"]["schema"] == "foxglove.SceneUpdate"
+    ros = encoding == "ros2"  # every topic of a ROS 2 log is CDR
+    assert topics["/sbc/diagnostics"]["schema"] == (
+        "sbc_msgs/msg/FilterDiagnostics" if ros else "sbc.FilterDiagnostics"
+    )
+    assert topics["/sbc/arrows"]["schema"] == ("visualization_msgs/msg/MarkerArray" if ros else "foxglove.SceneUpdate")
     assert topics["/sbc/safe_cmd"]["message_count"] == N
 
 
@@ -986,6 +990,9 @@ def test_batched_writers_write_the_per_message_values(tmp_path, encoding):
     for topic in ("/sbc/safe_cmd", "/sbc/diagnostics", "/sbc/arrows"):
         a, b = _payloads(one, topic), _payloads(many, topic)
         assert len(a) == len(t) and a == b, topic
+    if encoding == "ros2":
+        _check_ros2_filter_outputs(many, t, origin, nominal, safe, d, h, margin, modified, feasible, status)
+        return
     for topic, schema in (("/sbc/diagnostics", "sbc.FilterDiagnostics"), ("/sbc/arrows", "foxglove.SceneUpdate")):
         for _, _, data in _payloads(many, topic):
             assert not _validate(json.loads(data), load_schema(schema))
@@ -1004,12 +1011,34 @@ def test_batched_writers_write_the_per_message_values(tmp_path, encoding):
         for i in range(len(t))
     ]
     assert diag == want
-    assert diag[0]["d_m"] is None and diag[1]["h"] is None and diag[2]["d_m"] == d[2]
+    assert "d_m" not in diag[0] and "h" not in diag[1] and diag[2]["d_m"] == d[2]
     arrows = [json.loads(x[2]) for x in _payloads(many, "/sbc/arrows")]
     assert arrows == [arrows_payload(t[i], origin[i], nominal[i], safe[i], frame_id="odom") for i in range(len(t))]
     if encoding == "json":
         commands = [json.loads(x[2]) for x in _payloads(many, "/sbc/safe_cmd")]
         assert commands == [command_payload(t[i], safe[i], "body") for i in range(len(t))]
+
+
+def _check_ros2_filter_outputs(path, t, origin, nominal, safe, d, h, margin, modified, feasible, status):
+    """The CDR diagnostics and arrow markers of a ROS 2 log, decoded by mcap_ros2, hold the values."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(path, "rb") as f:
+        msgs = {}
+        for _, channel, _, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            msgs.setdefault(channel.topic, []).append(m)
+    for i, m in enumerate(msgs["/sbc/diagnostics"]):
+        assert (m.stamp.sec * 10**9 + m.stamp.nanosec, m.gate_id, m.status) == (t[i], i % 8, status[i])
+        assert (m.modified, m.feasible) == (modified[i], feasible[i])
+        for got, want in ((m.d_m, d[i]), (m.h, h[i]), (m.margin, margin[i])):
+            assert got == want or (np.isnan(got) and np.isnan(want))  # NaN: unknown (and -inf as it is)
+    for i, m in enumerate(msgs["/sbc/arrows"]):
+        for marker, v, ns in zip(m.markers, (nominal[i], safe[i]), ("cmd/nominal", "cmd/safe"), strict=True):
+            assert (marker.ns, marker.type, marker.header.frame_id) == (ns, 0, "odom")
+            tail, tip = (np.array([p.x, p.y, p.z]) for p in marker.points)
+            assert tail.tolist() == origin[i].tolist()
+            np.testing.assert_allclose(tip - tail, 0.25 * v, atol=1e-12)
 
 
 def test_batched_arrows_match_the_geometry(tmp_path):
@@ -1022,10 +1051,10 @@ def test_batched_arrows_match_the_geometry(tmp_path):
         for entity, v in zip(entities, (nominal[i], safe[i]), strict=True):
             arrow = entity["arrows"][0]
             length = 0.5 * np.linalg.norm(v)
-            # as the per-message writer always did: an arrow shorter than the head (0.15 m)
-            # gets a shaft and a head of that length each
-            drawn = length if length > 0.15 else 2 * length
-            assert arrow["shaft_length"] + arrow["head_length"] == pytest.approx(drawn)
+            # Foxglove draws shaft + head: the arrow is as long as the distance flown in arrow_time_s
+            # (one shorter than the 0.15 m head is all head)
+            assert arrow["shaft_length"] + arrow["head_length"] == pytest.approx(length)
+            assert arrow["head_length"] == pytest.approx(min(length, 0.15))
             assert entity["metadata"][0]["value"] == f"{np.linalg.norm(v):.3f}"
             q = arrow["pose"]["orientation"]
             q = np.array([q["x"], q["y"], q["z"], q["w"]])
@@ -1377,3 +1406,42 @@ def test_reading_in_a_forked_child_after_the_parent_read(tmp_path, monkeypatch):
 
 def _poses_read(path):
     return len(read_log(path).pose_time_ns)
+
+
+def test_cdr_diagnostics_are_the_encoders_bytes_or_fall_back_to_it():
+    """The in-place CDR diagnostics are taken only when they are mcap_ros2's bytes; otherwise every
+    message goes to the encoder (a layout in doubt, a time past int32 seconds)."""
+    from sbc_cli.logs._ros2compat import cdr_encoder
+    from sbc_cli.logs.render import DIAG_CDR_TEMPLATE, diagnostics_cdr_columns, render_args
+    from sbc_cli.logs.schemas import OUTPUT_MSGDEFS
+
+    kind = "sbc_msgs/msg/FilterDiagnostics"
+    encode = cdr_encoder(kind, OUTPUT_MSGDEFS[kind])
+    nan = float("nan")
+    cols = [
+        np.array(c) for c in ([1, 2], [0, 5], [3, -1], [1.0, nan], [2.0, nan], [0.5, nan], [True, False], [True, True])
+    ]
+    names, code = ["MODIFIED", "NO_GATE"], np.array([0, 1])
+    fields, messages = diagnostics_cdr_columns(encode, cols, names, code)
+    assert fields is not None and messages is None
+    pieces, piece_off, table, table_off, index = render_args(DIAG_CDR_TEMPLATE, fields)
+    for i, (status, gate) in enumerate(((names[0], 3), (names[1], -1))):
+        got = b"".join(table[table_off[e] : table_off[e + 1]].tobytes() for e in index[:, i])
+        m = {"stamp": {"sec": i + 1, "nanosec": [0, 5][i]}, "gate_id": gate, "status": status}
+        m |= {"d_m": [1.0, nan][i], "h": [2.0, nan][i], "margin": [0.5, nan][i], "modified": i == 0, "feasible": True}
+        assert got == encode(m)
+    fields, messages = diagnostics_cdr_columns(lambda m: b"not the layout", cols, names, code)
+    assert fields is None and [m["status"] for m in messages] == names and messages[1]["gate_id"] == -1
+    late = [np.array([2**31, 0]), *cols[1:]]
+    fields, messages = diagnostics_cdr_columns(encode, late, names, code)
+    assert fields is None and messages[0]["stamp"]["sec"] == 2**31  # the encoder says what is wrong
+
+
+def test_cdr_arrows_past_int32_seconds_are_refused_not_wrapped(tmp_path):
+    """A batch of arrow markers whose stamps do not fit int32 seconds goes to the encoder, which
+    refuses it, instead of being filled in place with wrapped seconds."""
+    import struct
+
+    t = (np.arange(20) + 2**31) * 10**9
+    with pytest.raises(struct.error), LogWriter(tmp_path / "late.mcap", "ros2") as w:
+        w.write_scene_arrows_batch(t, np.zeros((20, 3)), np.ones((20, 3)), np.ones((20, 3)))

@@ -260,7 +260,10 @@ def test_ros2_synthetic_log_matches_json(tmp_path, replay_map):
     assert s_out.name == s_in.name == "geometry_msgs/msg/TwistStamped"
     assert s_out.encoding == s_in.encoding == "ros2msg" and s_out.data == s_in.data
     assert c_out.message_encoding == c_in.message_encoding == "cdr"
-    assert got["/sbc/diagnostics"][0][1].message_encoding == "json"
+    # every topic CDR: rosbag2 plays no file of mixed encodings
+    assert {c.message_encoding for _, c, _ in (m[0] for m in got.values())} == {"cdr"}
+    assert got["/sbc/diagnostics"][0][0].name == "sbc_msgs/msg/FilterDiagnostics"
+    assert got["/sbc/arrows"][0][0].name == "visualization_msgs/msg/MarkerArray"
     for topic, msgs in src.items():
         assert len(got[topic]) == len(msgs)
 
@@ -383,8 +386,8 @@ def test_stale_gate_estimate_gives_no_row(tmp_path, replay_map):
     assert (np.linalg.norm(u[:15] - PATTERN[0], axis=1) > 1e-3).all()
     np.testing.assert_array_equal(u[15:], np.tile(PATTERN[0], (n - 15, 1)))
     diags = [json.loads(m.data) for *_, m in read_mcap(out)["/sbc/diagnostics"]]
-    assert all(d["d_m"] is None and d["h"] is None for d in diags[15:])  # no gate in view: unknown
-    assert all(d["d_m"] is not None for d in diags[:15])
+    assert all("d_m" not in d and "h" not in d for d in diags[15:])  # no gate in view: unknown, absent
+    assert all(d.get("d_m") is not None for d in diags[:15])
     assert [d["gate_id"] for d in diags] == [0] * 15 + [-1] * (n - 15)  # -1: no gate in view
     assert rep.checked_steps == 15 and rep.unchecked_steps["stale_gate_estimate"] == n - 15
     rep = replay_log(log, replay_map, max_age_s=0.1)
