@@ -118,6 +118,16 @@ def test_quick_run_writes_every_output(tmp_path):
     assert len(summary["trials"]) == 2 * 2 * 4  # 2 tracks x 2 levels x 4 methods
     assert {r["method"] for r in summary["aggregate"]} == {"nominal", "sbc", "sbc-uncertainty", "lookahead"}
     assert len(list((out / "logs").glob("*.mcap"))) == len(summary["trials"])
+    # docs/experiment/tables.py, which makes docs/experiment.md's tables, reads it: a row per aggregate row
+    import runpy
+    from pathlib import Path
+
+    tables = runpy.run_path(str(Path(__file__).parents[1] / "docs" / "experiment" / "tables.py"))
+    lines = tables["table"](summary).splitlines()
+    assert len(lines) == 2 + len(summary["aggregate"])
+    row = next(r for r in summary["aggregate"] if r["method"] == "nominal" and r["level_m"] == 1.5)
+    n, k = row["trials"], round(row["safety_rate_percent"] * row["trials"] / 100)
+    assert any(line.startswith(f"| 1.5 | nominal | {k}/{n} [") for line in lines)
 
 
 def test_existing_outputs_are_refused_without_force(tmp_path):
