@@ -36,6 +36,10 @@ demo: install
 
 test: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	@# the TypeScript readers Foxglove uses (tests/test_interop.py), where node and npm are; without them those tests skip
+	@if command -v npm >/dev/null 2>&1; then \
+		(cd tests/interop && npm ci --no-audit --no-fund --silent) || echo "warning: npm ci failed in tests/interop: the TypeScript interop tests will skip"; \
+	else echo "note: no npm: the TypeScript interop tests (tests/test_interop.py) will skip"; fi
 	$(BIN)/ruff format --check .
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
