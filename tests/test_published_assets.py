@@ -122,11 +122,11 @@ def test_lsy_drone_racing_gate_map(tmp_path, lsy_gate):
     # opening normal +x, origin at the opening's centre: the gate frame as it is (the stand below puts the
     # bounding box's centre 0.5 m down, but the origin is well inside the box: no centring warning)
     stderr, data = _build(tmp_path, lsy_gate, "-0.2013,0.2,-0.5017,0.5,-1.4011,0.5")
-    assert "far from the origin" not in stderr, stderr
-    # its 1 mm panels touch face to face; the union keeps both faces of a contact (manifold3d's exact
-    # predicates do not merge touching solids), which the self-intersection check reports: distances outside
-    # are unaffected (the closed form below), signs come from the winding number
-    assert "intersects itself" in stderr
+    # its 1 mm panels and bars touch face to face, 1e-16 m apart or overlapping after MuJoCo's quarter turns:
+    # one solid (fused), no warning, signed by pseudo-normals
+    assert "warning" not in stderr, stderr
+    assert any("touching parts fused" in n for n in data.attrs["mesh_notes"])
+    assert data.attrs["sign_method"] == "pseudonormal"
     _check_map(data, _mujoco_sdfs(lsy_gate))
 
 

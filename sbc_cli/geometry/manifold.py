@@ -13,7 +13,11 @@ import numpy as np
 
 from ..errors import MeshError, SbcError
 
-__all__ = ["manifold_from_surface", "surface_from_manifold", "union_of"]
+__all__ = ["manifold_from_surface", "surface_from_manifold", "union_of", "grown_vertices"]
+
+#: Smallest cosine between a vertex's normal and an adjacent face's normal that :func:`grown_vertices`
+#: corrects for (a vertex moves at most ``margin_m / GROW_MIN_COS``).
+GROW_MIN_COS = 0.2
 
 
 def manifold_from_surface(
@@ -57,3 +61,30 @@ def union_of(solids: list):
     import manifold3d as m3
 
     return m3.Manifold.batch_boolean(solids, m3.OpType.Add) if len(solids) > 1 else solids[0]
+
+
+def grown_vertices(vertices, faces, margin_m: float) -> np.ndarray:
+    """Vertices (n, 3) of a closed outward surface (faces (f, 3)) moved out so its face planes move out by ``margin_m``.
+
+    Each vertex moves along its angle-weighted normal ``n_v`` by ``margin_m / min_f(n_v . n_f)`` over its
+    faces ``f`` (the cosine floored at :data:`GROW_MIN_COS`): every face plane of a convex part moves out
+    by at least ``margin_m`` (a box's by exactly that), and no vertex moves more than
+    ``margin_m / GROW_MIN_COS``.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    tri = v[f]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(normal, axis=1)
+    normal = normal / np.where(length > 0, length, 1.0)[:, None]
+    acc = np.zeros_like(v)
+    for k in range(3):
+        a, b = tri[:, (k + 1) % 3] - tri[:, k], tri[:, (k + 2) % 3] - tri[:, k]
+        angle = np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum("ij,ij->i", a, b))
+        np.add.at(acc, f[:, k], angle[:, None] * normal)
+    norm = np.linalg.norm(acc, axis=1)
+    n_v = acc / np.where(norm > 0, norm, 1.0)[:, None]
+    cos = np.ones(len(v))
+    for k in range(3):
+        np.minimum.at(cos, f[:, k], np.einsum("ij,ij->i", n_v[f[:, k]], normal))
+    return v + (margin_m / np.maximum(cos, GROW_MIN_COS))[:, None] * n_v

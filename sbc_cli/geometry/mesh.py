@@ -17,12 +17,13 @@ import numpy as np
 from ..errors import InputError, MeshError
 from .formats import mesh_parts
 from .limits import check_coordinates, check_face_count
-from .manifold import manifold_from_surface, surface_from_manifold, union_of
+from .manifold import grown_vertices, manifold_from_surface, surface_from_manifold, union_of
 
 __all__ = [
     "MESH_SUFFIXES",
     "Obstacle",
     "MeshWarning",
+    "TOUCH_MARGIN",
     "load_mesh",
     "obstacle_from_parts",
     "write_surface",
@@ -82,6 +83,10 @@ def _check_finite_nonempty(mesh, source: str):
     check_coordinates(float(np.abs(mesh.vertices).max()), source)
 
 
+#: How far closed parts are grown (m, times their largest coordinate when that is over 1 m) to fuse
+#: parts that touch to within rounding; 1000 times manifold3d's own tolerance, millions of times float64 rounding.
+TOUCH_MARGIN = 1e-9
+
 #: Point-triangle pairs the self-intersection test may spend (a sample of faces, both sides).
 _SELF_INTERSECTION_PAIRS = 1 << 23
 
@@ -117,14 +122,25 @@ def _self_intersects(vertices: np.ndarray, faces: np.ndarray) -> bool:
     return bool(np.any(np.abs(outside) > 0.25) or np.any(np.abs(inside - 1) > 0.25))
 
 
+def _welded(mesh):
+    """``mesh`` with coincident vertices merged and zero-area triangles dropped (in place)."""
+    mesh.merge_vertices()
+    mesh.update_faces(mesh.nondegenerate_faces(height=1e-12))
+    mesh.remove_unreferenced_vertices()
+    return mesh
+
+
 def obstacle_from_parts(parts, source: str = "mesh") -> Obstacle:
     """Turn a list of trimesh parts into one :class:`Obstacle`.
 
     When every connected part is closed (watertight), the parts are unioned with the
     manifold engine so that faces buried inside other parts stop counting as surface;
-    the result is closed and outward oriented. Otherwise the soup is kept as it is (its
-    distances are to all its faces) with a :class:`MeshWarning`, and signs come from
-    the generalised winding number.
+    the result is closed and outward oriented. Parts that touch (face to face, edge to
+    edge) are one solid: a part closed on its own stays one even if it shares vertices
+    with another, and parts whose union keeps a wall between them are fused (see
+    :func:`_closed_obstacle`). Otherwise the soup is kept as it is (its distances are to
+    all its faces) with a :class:`MeshWarning`, and signs come from the generalised
+    winding number.
     """
     import trimesh
 
@@ -133,10 +149,7 @@ def obstacle_from_parts(parts, source: str = "mesh") -> Obstacle:
     check_face_count(sum(len(p.faces) for p in parts), source)
     for p in parts:
         _check_finite_nonempty(p, source)
-    merged = trimesh.util.concatenate(parts) if len(parts) > 1 else parts[0].copy()
-    merged.merge_vertices()
-    merged.update_faces(merged.nondegenerate_faces(height=1e-12))
-    merged.remove_unreferenced_vertices()
+    merged = _welded(trimesh.util.concatenate(parts) if len(parts) > 1 else parts[0].copy())
     if len(merged.faces) == 0:
         raise MeshError("mesh has only degenerate (zero-area) triangles", source)
     ext = merged.extents
@@ -147,22 +160,13 @@ def obstacle_from_parts(parts, source: str = "mesh") -> Obstacle:
     components = merged.split(only_watertight=False, repair=False)
     closed = [c for c in components if c.is_watertight]
     if len(closed) == len(components):
-        for c in closed:
-            if c.volume < 0:
-                c.invert()
-        union = _union_closed(closed, source)
-        notes = (f"{len(closed)} closed parts unioned",) if len(closed) > 1 else ("closed surface",)
-        if not _self_intersects(*union):
-            return Obstacle(union[0], union[1], closed=True, notes=notes)
-        # pseudo-normal signs are wrong where a surface overlaps itself; the winding number
-        # is > 1/2 in the whole union of the overlapping volumes, so it decides instead
-        warnings.warn(
-            f"{source}: the closed surface intersects itself; signs come from the generalised winding "
-            "number and faces buried in the overlap count as surface",
-            MeshWarning,
-            stacklevel=2,
-        )
-        return Obstacle(union[0], union[1], closed=False, notes=(*notes, "self-intersecting"))
+        return _closed_obstacle(closed, source)
+    if len(parts) > 1:
+        # parts that share vertices (solids touching face to face) are merged into edges of four faces,
+        # which the split cuts into open pieces: parts that are closed on their own are solids
+        each = [c for p in parts for c in _welded(p.copy()).split(only_watertight=False, repair=False)]
+        if each and all(c.is_watertight for c in each):
+            return _closed_obstacle(each, source)
     # An open surface: its volume is undefined, so the convex hull has to do for the
     # zero-volume test.
     try:
@@ -186,10 +190,50 @@ def obstacle_from_parts(parts, source: str = "mesh") -> Obstacle:
     )
 
 
-def _union_closed(parts, source: str) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (n, 3) and faces (f, 3) of the union of closed parts (manifold3d, in double precision)."""
+def _closed_obstacle(closed: list, source: str) -> Obstacle:
+    """The union of closed trimesh parts as an :class:`Obstacle`; warns if it intersects itself.
+
+    manifold3d's union of faces that touch only to within rounding (a rotated or decimal
+    placement leaves them 1e-16 m apart or overlapping) can keep both, a wall of zero
+    thickness inside the solid, which the self-intersection test sees. Then each part is
+    grown by :data:`TOUCH_MARGIN` (:func:`~.manifold.grown_vertices`): touching parts
+    overlap and fuse, and distances shrink by at most ``TOUCH_MARGIN / GROW_MIN_COS``
+    (conservative). A surface that still intersects itself is kept as unioned, with the warning.
+    """
+    for c in closed:
+        if c.volume < 0:
+            c.invert()
+    union = _union_closed(closed, source)
+    notes = (f"{len(closed)} closed parts unioned",) if len(closed) > 1 else ("closed surface",)
+    if not _self_intersects(*union):
+        return Obstacle(union[0], union[1], closed=True, notes=notes)
+    if len(closed) > 1:
+        scale = max(1.0, max(float(np.abs(c.vertices).max()) for c in closed))
+        margin = TOUCH_MARGIN * scale
+        fused = _union_closed(closed, source, margin_m=margin)
+        if not _self_intersects(*fused):
+            return Obstacle(fused[0], fused[1], closed=True, notes=(*notes, f"touching parts fused ({margin:.2g} m)"))
+    # pseudo-normal signs are wrong where a surface overlaps itself; the winding number
+    # is > 1/2 in the whole union of the overlapping volumes, so it decides instead
+    warnings.warn(
+        f"{source}: the closed surface intersects itself; signs come from the generalised winding "
+        "number and faces buried in the overlap count as surface",
+        MeshWarning,
+        stacklevel=3,
+    )
+    return Obstacle(union[0], union[1], closed=False, notes=(*notes, "self-intersecting"))
+
+
+def _union_closed(parts, source: str, margin_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (n, 3) and faces (f, 3) of the union of closed parts (manifold3d, in double precision),
+    each grown by ``margin_m`` first (:func:`~.manifold.grown_vertices`) if it is not 0."""
     solids = [
-        manifold_from_surface(p.vertices, p.faces, invalid="a closed part is not a valid manifold", source=source)
+        manifold_from_surface(
+            grown_vertices(p.vertices, p.faces, margin_m) if margin_m else p.vertices,
+            p.faces,
+            invalid="a closed part is not a valid manifold",
+            source=source,
+        )
         for p in parts
     ]
     union = union_of(solids)
