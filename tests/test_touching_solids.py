@@ -22,7 +22,7 @@ import closed_forms as cf  # noqa: E402
 from sbc_cli.gate import GateSpec  # noqa: E402
 from sbc_cli.geometry.distance import signed_distance, winding_number  # noqa: E402
 from sbc_cli.geometry.manifold import GROW_MIN_COS, grown_vertices  # noqa: E402
-from sbc_cli.geometry.mesh import TOUCH_MARGIN, MeshWarning, load_mesh, obstacle_from_parts  # noqa: E402
+from sbc_cli.geometry.mesh import TOUCH_MARGINS, MeshWarning, load_mesh, obstacle_from_parts  # noqa: E402
 
 SAMPLE = Path(__file__).resolve().parent.parent / "samples" / "gate.stl"
 
@@ -37,6 +37,11 @@ CASES = {
         [((0, 0, 0.25), (0.001, 0.6, 0.1)), ((0, -0.25, 0), (0.001, 0.1, 0.4)), ((0.001, 0, 0.25), (0.001, 0.6, 0.1))],
         0.0001 + 0.06,
     ),
+    # one face to face with each of the others, which meet edge to edge
+    "L of three": (
+        [((0, 0, 0), (0.2, 0.2, 0.2)), ((0.2, 0, 0), (0.2, 0.2, 0.2)), ((0, 0.2, 0), (0.2, 0.2, 0.2))],
+        0.08,
+    ),
 }
 #: rotation vectors (rad) and translations (m) of the placements: exact, a quarter turn (MuJoCo's euler), generic
 PLACEMENTS = [
@@ -45,6 +50,7 @@ PLACEMENTS = [
     ((0.3, -1.1, 0.7), (0.05, -0.2, 0.4)),
     ((2.0, 0.4, -0.9), (-0.3, 0.1, 0.25)),
 ]
+PLACEMENT_IDS = ["exact", "quarter turn", "turned 1", "turned 2"]
 
 
 def _placed(boxes, rotvec, shift):
@@ -65,19 +71,40 @@ def _quiet(parts, source="touching"):
         return obstacle_from_parts(parts, source)
 
 
-@pytest.mark.parametrize("placement", PLACEMENTS, ids=["exact", "quarter turn", "turned 1", "turned 2"])
+@pytest.mark.parametrize("placement", PLACEMENTS, ids=PLACEMENT_IDS)
 @pytest.mark.parametrize("case", list(CASES))
 def test_touching_boxes_are_one_solid(case, placement):
     boxes, shared_m2 = CASES[case]
     parts, sdfs = _placed(boxes, *placement)
-    obstacle = _quiet(parts)
+    _check_one_solid(_quiet(parts), boxes, shared_m2, sdfs)
+
+
+@pytest.mark.parametrize("placement", PLACEMENTS[:3], ids=PLACEMENT_IDS[:3])
+@pytest.mark.parametrize("case", ["face to face, the same face", "edge to edge", "1 mm panels", "L of three"])
+def test_touching_boxes_in_one_stl_are_one_solid(tmp_path, case, placement):
+    """One STL (trimesh's writer) holding all the boxes: welded, they share vertices and edges of four faces."""
+    boxes, shared_m2 = CASES[case]
+    parts, sdfs = _placed(boxes, *placement)
+    path = tmp_path / "soup.stl"
+    trimesh.util.concatenate(parts).export(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MeshWarning)
+        obstacle = load_mesh(path)
+    assert obstacle.notes[0] == f"{len(boxes)} closed parts unioned"
+    # float32 coordinates: distances to their rounding (4e-8 m), grown by the second margin at most
+    _check_one_solid(obstacle, boxes, shared_m2, sdfs, atol_m=1e-7, margin_m=TOUCH_MARGINS[1])
+
+
+def _check_one_solid(obstacle, boxes, shared_m2, sdfs, atol_m=1e-12, margin_m=TOUCH_MARGINS[0]):
     assert obstacle.closed
     mesh = obstacle.to_trimesh()
-    # no wall left between them: the union's area and volume (closed form)
+    # no wall left between them: the union's area and volume (closed form; a fused union is each box grown
+    # by the margin)
     area = sum(2 * (a * b + b * c + a * c) for _, (a, b, c) in boxes) - 2 * shared_m2
-    np.testing.assert_allclose(mesh.area, area, rtol=1e-7)
-    # (a fused union is each box grown by the margin)
-    assert -1e-15 <= mesh.volume - sum(np.prod(s) for _, s in boxes) <= area * TOUCH_MARGIN / GROW_MIN_COS
+    grown_m = margin_m / GROW_MIN_COS
+    # a box grown by m gains 8 m (a + b + c) of area
+    np.testing.assert_allclose(mesh.area, area, rtol=1e-6, atol=sum(8 * grown_m * sum(s) for _, s in boxes))
+    assert -area * atol_m <= mesh.volume - sum(np.prod(s) for _, s in boxes) <= area * (grown_m + atol_m)
     # distances: the union's outside (min of the boxes'), negative inside, to the grown margin at most
     rng = np.random.default_rng(7)
     lo, hi = mesh.bounds
@@ -87,7 +114,7 @@ def test_touching_boxes_are_one_solid(case, placement):
     d_mesh = signed_distance(points, obstacle, gradient=False)
     outside, inside = d > 1e-7, d < -1e-7
     gap = d_mesh[outside] - d[outside]
-    assert gap.max() <= 1e-12 and gap.min() >= -TOUCH_MARGIN / GROW_MIN_COS
+    assert gap.max() <= atol_m and gap.min() >= -(grown_m + atol_m)
     assert np.all(d_mesh[inside] < 0)
     # pseudo-normal signs are those of the winding number (which holds for any closed surface)
     w = winding_number(points, obstacle)
@@ -103,7 +130,7 @@ def test_only_a_union_that_keeps_a_wall_is_fused():
     assert _quiet(parts).notes == ("3 closed parts unioned",)
     parts, _ = _placed(CASES["1 mm panels"][0], *PLACEMENTS[2])  # its plain union keeps walls
     notes = _quiet(parts).notes
-    assert notes[0] == "3 closed parts unioned" and notes[1] == f"touching parts fused ({TOUCH_MARGIN:.2g} m)"
+    assert notes[0] == "3 closed parts unioned" and notes[1] == f"touching parts fused ({TOUCH_MARGINS[0]:.2g} m)"
 
 
 def _folded_cube():

@@ -23,7 +23,7 @@ __all__ = [
     "MESH_SUFFIXES",
     "Obstacle",
     "MeshWarning",
-    "TOUCH_MARGIN",
+    "TOUCH_MARGINS",
     "load_mesh",
     "obstacle_from_parts",
     "write_surface",
@@ -83,9 +83,10 @@ def _check_finite_nonempty(mesh, source: str):
     check_coordinates(float(np.abs(mesh.vertices).max()), source)
 
 
-#: How far closed parts are grown (m, times their largest coordinate when that is over 1 m) to fuse
-#: parts that touch to within rounding; 1000 times manifold3d's own tolerance, millions of times float64 rounding.
-TOUCH_MARGIN = 1e-9
+#: How far closed parts are grown (m, times their largest coordinate when that is over 1 m) to fuse parts
+#: that touch to within rounding, tried in turn: float64 rounding (1000 times manifold3d's own tolerance),
+#: then float32 rounding (STL, glTF and PLY coordinates: 1 ulp of 1 m is 6e-8 m).
+TOUCH_MARGINS = (1e-9, 3e-7)
 
 #: Point-triangle pairs the self-intersection test may spend (a sample of faces, both sides).
 _SELF_INTERSECTION_PAIRS = 1 << 23
@@ -161,12 +162,11 @@ def obstacle_from_parts(parts, source: str = "mesh") -> Obstacle:
     closed = [c for c in components if c.is_watertight]
     if len(closed) == len(components):
         return _closed_obstacle(closed, source)
-    if len(parts) > 1:
-        # parts that share vertices (solids touching face to face) are merged into edges of four faces,
-        # which the split cuts into open pieces: parts that are closed on their own are solids
-        each = [c for p in parts for c in _welded(p.copy()).split(only_watertight=False, repair=False)]
-        if each and all(c.is_watertight for c in each):
-            return _closed_obstacle(each, source)
+    # solids that share vertices (touching face to face) meet at edges of four faces, which the split
+    # cuts into open pieces; paired around each such edge, the faces make the solids again
+    solids = _touching_solids(merged)
+    if solids and all(c.is_watertight for c in solids):
+        return _closed_obstacle(solids, source)
     # An open surface: its volume is undefined, so the convex hull has to do for the
     # zero-volume test.
     try:
@@ -190,14 +190,83 @@ def obstacle_from_parts(parts, source: str = "mesh") -> Obstacle:
     )
 
 
+#: Angles (rad) around an edge closer than this are one: coincident faces of solids that touch there
+#: (float32 coordinates put them up to about 1e-6 apart on a 0.1 m face).
+_TIE_RAD = 1e-5
+
+
+def _touching_solids(mesh) -> list:
+    """The connected parts of a welded mesh, the faces around an edge of more than two paired as solids.
+
+    Around an edge ``lo -> hi`` (unit ``t``) a face using it as ``lo -> hi`` has its interior just
+    before it in the turn about ``t``, one using it as ``hi -> lo`` just after. In the order of the
+    turn, a face of the second kind is joined to the next face, when that is of the first kind: the
+    solids that touch along the edge are kept apart, coincident faces (one angle, within
+    :data:`_TIE_RAD`) closing one solid before the next opens. Returns trimesh parts, or [] when a
+    face is left unjoined across one of its edges (a part is open).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    v, f = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+    src, dst, third = f.reshape(-1), f[:, [1, 2, 0]].reshape(-1), f[:, [2, 0, 1]].reshape(-1)
+    face = np.repeat(np.arange(len(f)), 3)
+    lo, hi = np.minimum(src, dst), np.maximum(src, dst)
+    forward = src < dst
+    order = np.lexsort((hi, lo))
+    key = lo[order] * len(v) + hi[order]
+    first = np.r_[True, key[1:] != key[:-1]]
+    edge = np.cumsum(first) - 1  # edge id of each sorted half-edge
+    count = np.bincount(edge)[edge]
+    pos = np.arange(len(order)) - np.flatnonzero(first)[edge]
+    # manifold edges: the two half-edges of opposite directions
+    two = (count == 2) & (pos == 0)
+    a, b = order[two], order[np.flatnonzero(two) + 1]
+    ok = forward[a] != forward[b]
+    pairs = [np.stack([face[a[ok]], face[b[ok]]], axis=1)]
+    many = np.flatnonzero((count > 2) | ((count == 2) & ~np.isin(edge, edge[two][ok])))
+    if len(many):
+        h = order[many]
+        t = v[hi[h]] - v[lo[h]]
+        t /= np.linalg.norm(t, axis=1)[:, None]
+        w = v[third[h]] - v[lo[h]]
+        w -= np.einsum("ij,ij->i", w, t)[:, None] * t
+        start = np.flatnonzero(np.r_[True, edge[many][1:] != edge[many][:-1]])
+        group = np.cumsum(np.r_[True, edge[many][1:] != edge[many][:-1]]) - 1
+        e1 = w[start][group]
+        e1 /= np.linalg.norm(e1, axis=1)[:, None]
+        theta = np.arctan2(np.einsum("ij,ij->i", w, np.cross(t, e1)), np.einsum("ij,ij->i", w, e1))
+        theta = np.where(theta > np.pi - _TIE_RAD, theta - 2 * np.pi, theta)  # -pi and pi are one angle
+        by_angle = np.lexsort((theta, group))
+        g, th = group[by_angle], theta[by_angle]
+        tie = np.cumsum(np.r_[True, (g[1:] != g[:-1]) | (np.diff(th) > _TIE_RAD)])
+        # in a tie, the faces that close a solid (lo -> hi) come before those that open one
+        turn = by_angle[np.lexsort((~forward[h[by_angle]], tie))]
+        gs = group[turn]
+        begin = np.flatnonzero(np.r_[True, gs[1:] != gs[:-1]])
+        size = np.diff(np.r_[begin, len(turn)])
+        local = np.arange(len(turn)) - np.repeat(begin, size)
+        following = turn[np.repeat(begin, size) + (local + 1) % np.repeat(size, size)]
+        join = ~forward[h[turn]] & forward[h[following]]
+        pairs.append(np.stack([face[h[turn[join]]], face[h[following[join]]]], axis=1))
+    pairs = np.concatenate(pairs)
+    n = len(f)
+    if np.any(np.bincount(pairs.reshape(-1), minlength=n) != 3):
+        return []  # a face not joined across each of its edges: some part is open
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    count_parts, label = connected_components(graph, directed=False)
+    groups = np.split(np.argsort(label, kind="stable"), np.cumsum(np.bincount(label))[:-1])
+    return mesh.submesh(groups, append=False, repair=False) if count_parts else []
+
+
 def _closed_obstacle(closed: list, source: str) -> Obstacle:
     """The union of closed trimesh parts as an :class:`Obstacle`; warns if it intersects itself.
 
     manifold3d's union of faces that touch only to within rounding (a rotated or decimal
     placement leaves them 1e-16 m apart or overlapping) can keep both, a wall of zero
     thickness inside the solid, which the self-intersection test sees. Then each part is
-    grown by :data:`TOUCH_MARGIN` (:func:`~.manifold.grown_vertices`): touching parts
-    overlap and fuse, and distances shrink by at most ``TOUCH_MARGIN / GROW_MIN_COS``
+    grown by a margin of :data:`TOUCH_MARGINS` in turn (:func:`~.manifold.grown_vertices`):
+    touching parts overlap and fuse, and distances shrink by at most ``margin / GROW_MIN_COS``
     (conservative). A surface that still intersects itself is kept as unioned, with the warning.
     """
     for c in closed:
@@ -207,9 +276,8 @@ def _closed_obstacle(closed: list, source: str) -> Obstacle:
     notes = (f"{len(closed)} closed parts unioned",) if len(closed) > 1 else ("closed surface",)
     if not _self_intersects(*union):
         return Obstacle(union[0], union[1], closed=True, notes=notes)
-    if len(closed) > 1:
-        scale = max(1.0, max(float(np.abs(c.vertices).max()) for c in closed))
-        margin = TOUCH_MARGIN * scale
+    scale = max(1.0, max(float(np.abs(c.vertices).max()) for c in closed))
+    for margin in [m * scale for m in TOUCH_MARGINS] if len(closed) > 1 else []:
         fused = _union_closed(closed, source, margin_m=margin)
         if not _self_intersects(*fused):
             return Obstacle(fused[0], fused[1], closed=True, notes=(*notes, f"touching parts fused ({margin:.2g} m)"))
