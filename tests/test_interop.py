@@ -282,10 +282,13 @@ def test_the_values_are_what_was_written(flights, read, name):
     field = (lambda m: _vec(m["twist"]["linear"])) if ros else (lambda m: _vec(m["linear"]))
     assert np.array([field(m) for m in cmds]).tolist() == want["vel"].tolist()
     assert np.array([field(m) for m in msgs["/sbc/safe_cmd"]]).tolist() == (want["vel"] * 0.5).tolist()
-    assert {m["header"]["frame_id"] if ros else m["frame_id"] for m in cmds} == {"body"}
+    # sbc's JSON schema names the frame "body"; ROS 2 messages are in the REP 105 body frame, base_link
+    assert {m["header"]["frame_id"] if ros else m["frame_id"] for m in cmds} == {"base_link" if ros else "body"}
     poses = msgs["/drone/pose"]
     assert np.array([_vec(m["pose"]["position"]) for m in poses]).tolist() == want["pos"].tolist()
-    gates = msgs["/perception/gate"]
+    # ROS 2: one topic per gate (the id is the topic's), frame_id the frame the pose is in
+    gates = msgs["/perception/gate/gate_3" if ros else "/perception/gate"]
+    assert {m["header"]["frame_id"] if ros else m["frame_id"] for m in gates} == {"base_link" if ros else "drone"}
     assert np.array([_vec(m["pose"]["position"]) for m in gates]).tolist() == (want["pos"] + 1).tolist()
     diag = msgs["/sbc/diagnostics"]
     assert len(diag) == len(times)
@@ -381,6 +384,102 @@ def test_rosbags_refuses_json_logs_by_profile(flights):
 
     with pytest.raises(AnyReaderError, match="ros2"):
         _rosbags_read(flights["simulate-json"][0])
+
+
+def test_a_simulated_ros2_log_keeps_the_ros_conventions(flights, read):
+    """``sbc simulate --encoding ros2`` read by rosbags' AnyReader and mcap_ros2: each gate estimate is a
+    PoseStamped on ``/perception/gate/gate_<id>`` in ``base_link`` (the FLU body frame, REP 105), the drone
+    pose is in ``world``, the commands in ``base_link``; the true gates are one TFMessage on a latched
+    (transient-local) ``/tf_static``, ``world -> gate_<id>`` at the JSON twin's true poses. No frame_id
+    names a gate: identity is the topic's or the TF child's."""
+    import re
+
+    from rosbags.highlevel import AnyReader
+    from rosbags.interfaces import QosDurability
+
+    path = flights["simulate-ros2"][0]
+    got = _rosbags_read(path)
+    frames: dict[str, set] = {}
+    for topic, _t, msg in got:
+        if hasattr(msg, "header"):
+            frames.setdefault(topic, set()).add(msg.header.frame_id)
+    gate_topics = sorted(t for t in frames if t.startswith("/perception/gate"))
+    assert len(gate_topics) >= 2 and all(re.fullmatch(r"/perception/gate/gate_\d+", t) for t in gate_topics)
+    assert all(frames[t] == {"base_link"} for t in gate_topics)
+    assert frames["/drone/pose"] == {"world"} and frames["/policy/cmd"] == {"base_link"}
+    assert not any("gate" in f for names in frames.values() for f in names)
+    static = [msg for topic, _t, msg in got if topic == "/tf_static"]
+    assert len(static) == 1 and "/truth/gates" not in frames and "/tf" not in frames
+    tf = {(x.header.frame_id, x.child_frame_id): x.transform for x in static[0].transforms}
+    truth = _by_topic(read("simulate-json")["messages"])["/truth/gates"][0]["gates"]
+    assert set(tf) == {("world", f"gate_{g['gate_id']}") for g in truth}
+    for g in truth:
+        t = tf[("world", f"gate_{g['gate_id']}")]
+        assert [t.translation.x, t.translation.y, t.translation.z] == _vec(g["pose"]["position"])
+        q = g["pose"]["orientation"]
+        assert [t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w] == [q["x"], q["y"], q["z"], q["w"]]
+    # mcap_ros2 decodes the same TF message
+    (ros_tf,) = _by_topic(read("simulate-ros2")["messages"])["/tf_static"]
+    assert [(x["header"]["frame_id"], x["child_frame_id"]) for x in ros_tf["transforms"]] == list(tf)
+    with AnyReader([path]) as reader:
+        (conn,) = [c for c in reader.connections if c.topic == "/tf_static"]
+        assert [q.durability for q in conn.ext.offered_qos_profiles] == [QosDurability.TRANSIENT_LOCAL]
+
+
+def _replay_cli(*args) -> dict:
+    from typer.testing import CliRunner
+
+    from sbc_cli.cli.app import app
+
+    res = CliRunner().invoke(app, ["replay", *map(str, args), "--json", "--allow-unchecked", "--force"])
+    assert res.exit_code == 0, res.output
+    (report,) = json.loads(res.stdout)
+    return report
+
+
+def _same_report(a, b, where=""):
+    """Equal reports: the same keys and values, floats within 1e-12 (a TF quaternion is renormalised)."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and sorted(a) == sorted(b), where
+        for k in a:
+            _same_report(a[k], b[k], f"{where}/{k}")
+    elif isinstance(a, list):
+        assert isinstance(b, list) and len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same_report(x, y, f"{where}/{i}")
+    elif isinstance(a, float) and not isinstance(b, bool):
+        assert b == pytest.approx(a, rel=1e-12, abs=1e-12, nan_ok=True), where
+    else:
+        assert a == b, where
+
+
+def test_sbc_replay_of_a_simulated_ros2_log_needs_no_flags(flights, tmp_path):
+    """``sbc replay`` of ``sbc simulate --encoding ros2`` (the default topics: the per-gate estimates,
+    the /tf_static truth) reports what it reports of the JSON log of the same seed; so does the command
+    ``sbc inspect`` suggests for it."""
+    from typer.testing import CliRunner
+
+    from sbc_cli.cli.app import app
+
+    ros, js = flights["simulate-ros2"][0], flights["simulate-json"][0]
+    gate = ros.parent / "gate.h5"
+    want = _replay_cli(js, "--map", gate, "-o", tmp_path / "j.mcap")
+    got = _replay_cli(ros, "--map", gate, "-o", tmp_path / "r.mcap")
+    assert want["checked_steps"] > 0 and want["truth"] and got["truth"]["per_gate"]
+    for report in (want, got):
+        report.pop("log"), report.pop("output")
+    _same_report(want, got)
+    res = CliRunner().invoke(app, ["inspect", str(ros), "--json"])
+    assert res.exit_code == 0, res.output
+    suggested = json.loads(res.stdout)["suggested_command"]
+    assert "--gate-topic '/perception/gate/*'" in suggested and "--gate-frames 'gate_*'" in suggested
+    import shlex
+
+    words = shlex.split(suggested)[3:]
+    words = words[: words.index("-o")]
+    again = _replay_cli(ros, *words, "--map", gate, "-o", tmp_path / "s.mcap")
+    again.pop("log"), again.pop("output")
+    _same_report(want, again)
 
 
 def _node_ready() -> str | None:

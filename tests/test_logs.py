@@ -245,15 +245,18 @@ def test_round_trip_arrays_equal(tmp_path, encoding):
     assert log.has_truth
     np.testing.assert_array_equal(log.truth_gate_id, TRUTH[0])
     np.testing.assert_array_equal(log.truth_position_m, TRUTH[1])
-    np.testing.assert_array_equal(log.truth_quat_xyzw, TRUTH[2])
+    if encoding == "json":
+        np.testing.assert_array_equal(log.truth_quat_xyzw, TRUTH[2])
+    else:  # ROS 2: TF static frames, whose quaternions the TF reader normalises (within an ulp)
+        np.testing.assert_allclose(log.truth_quat_xyzw, TRUTH[2], rtol=0, atol=4e-16)
     assert log.pose_time_ns.dtype == np.int64 and log.pose_position_m.shape == (N, 3)
     assert log.command_channel.topic == "/policy/cmd"
-    assert {c.topic for c in log.channels} == {
-        "/drone/pose",
-        "/policy/cmd",
-        "/perception/gate",
-        "/truth/gates",
-    }
+    if encoding == "json":
+        assert {c.topic for c in log.channels} == {"/drone/pose", "/policy/cmd", "/perception/gate", "/truth/gates"}
+    else:  # a PoseStamped topic per gate, the true gates as TF static frames world -> gate_<id>
+        gates = {f"/perception/gate/gate_{i}" for i in np.unique(gate_id)}
+        assert {c.topic for c in log.channels} == {"/drone/pose", "/policy/cmd", "/tf_static", *gates}
+        assert log.cmd_frame_id == "base_link"
 
 
 @pytest.mark.parametrize("encoding", ["json", "ros2"])
@@ -270,8 +273,9 @@ def test_official_reader_reads_our_logs(tmp_path, encoding):
         for schema, channel, message in reader.iter_messages():
             if channel.message_encoding == "cdr":
                 decoded = DecoderFactory().decoder_for("cdr", schema)(message.data)
-                # a header, or the filter's outputs: diagnostics (a stamp) and arrows (markers with headers)
-                assert hasattr(decoded, "header") or hasattr(decoded, "stamp") or hasattr(decoded, "markers")
+                # a header, TF (transforms with headers), or the filter's outputs: diagnostics (a stamp) and
+                # arrows (markers with headers)
+                assert any(hasattr(decoded, k) for k in ("header", "transforms", "stamp", "markers"))
             else:
                 json.loads(message.data)
             n += 1
@@ -326,6 +330,54 @@ def test_reads_logs_from_the_official_ros2_writer_with_odometry(tmp_path):
     np.testing.assert_array_equal(log.gate_id, gate_id)
     assert np.isnan(log.gate_yaw_bound_deg).all()  # no bounds metadata in this file
     assert not log.has_truth
+
+
+def test_old_sbc_ros2_layout_still_reads_with_the_default_topics(tmp_path):
+    """sbc's old ROS 2 layout, written by mcap_ros2's Writer: every estimate on /perception/gate with the id in
+    ``header.frame_id`` (``drone/gate_<id>``), a PoseStamped per true gate on /truth/gates (``world/gate_<id>``),
+    commands in ``body``. The default topics read it as they read the new layout of sbc's writer (per-gate topics
+    in ``base_link``, /tf_static ``world -> gate_<id>``): the same arrays."""
+    from mcap_ros2.writer import Writer
+
+    path = tmp_path / "old.mcap"
+    pos, quat, vel, gate_pos, gate_q, gate_id = _arrays(N)
+
+    def xyz(v):
+        return dict(zip("xyz", np.asarray(v, float).tolist(), strict=True))
+
+    def xyzw(q):
+        return dict(zip("xyzw", np.asarray(q, float).tolist(), strict=True))
+
+    def stamped(t, frame, p, q):
+        return {"header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": frame},
+                "pose": {"position": xyz(p), "orientation": xyzw(q)}}  # fmt: skip
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        ps = w.register_msgdef("geometry_msgs/msg/PoseStamped", ROS2_MSGDEFS["geometry_msgs/msg/PoseStamped"])
+        tw = w.register_msgdef("geometry_msgs/msg/TwistStamped", ROS2_MSGDEFS["geometry_msgs/msg/TwistStamped"])
+        for i, p, q in zip(*TRUTH, strict=True):
+            w.write_message("/truth/gates", ps, stamped(T0, f"world/gate_{i}", p, q), log_time=T0)
+        for k in range(N):
+            t = T0 + k * DT
+            w.write_message("/drone/pose", ps, stamped(t, "world", pos[k], quat[k]), log_time=t)
+            gate = stamped(t, f"drone/gate_{gate_id[k]}", gate_pos[k], gate_q[k])
+            w.write_message("/perception/gate", ps, gate, log_time=t)
+            twist = {"linear": xyz(vel[k]), "angular": xyz((0, 0, 0))}
+            cmd = {"header": stamped(t, "body", (0, 0, 0), (0, 0, 0, 1))["header"], "twist": twist}
+            w.write_message("/policy/cmd", tw, cmd, log_time=t)
+        w.finish()
+    old = read_log(path)
+    new = read_log(_write_log(tmp_path / "new.mcap", "ros2"))
+    assert old.warnings == new.warnings == () and old.gate_frame == new.gate_frame == "drone"
+    assert old.cmd_frame == new.cmd_frame == "body" and (old.cmd_frame_id, new.cmd_frame_id) == ("body", "base_link")
+    for name in ("pose_time_ns", "pose_position_m", "cmd_time_ns", "cmd_velocity_mps", "gate_time_ns", "gate_id"):
+        np.testing.assert_array_equal(getattr(old, name), getattr(new, name), err_msg=name)
+    for name in ("gate_position_m", "gate_quat_xyzw", "truth_gate_id", "truth_position_m"):
+        np.testing.assert_array_equal(getattr(old, name), getattr(new, name), err_msg=name)
+    np.testing.assert_array_equal(old.gate_id, gate_id)
+    np.testing.assert_array_equal(old.truth_quat_xyzw, TRUTH[2])
+    np.testing.assert_allclose(new.truth_quat_xyzw, TRUTH[2], rtol=0, atol=4e-16)  # TF normalises
 
 
 @pytest.mark.parametrize("encoding", ["json", "ros2"])
@@ -488,7 +540,10 @@ def test_inspect_counts(tmp_path):
     assert "sbc.GateEstimate" in info["schemas"]
     ros = inspect_log(_write_log(tmp_path / "r.mcap", "ros2"))
     assert ros["profile"] == "ros2" and ros["encodings"] == ["cdr"]
-    assert {c["topic"]: c["message_count"] for c in ros["channels"]}["/truth/gates"] == 8
+    assert {c["topic"]: c["message_count"] for c in ros["channels"]}["/tf_static"] == 1
+    assert {(f["parent"], f["child"], f["static"]) for f in ros["tf_frames"]} == {
+        ("world", f"gate_{i}", True) for i in range(8)
+    }
     assert "sbc.gate_error_bounds" in ros["metadata"]
 
 
@@ -668,7 +723,8 @@ def test_missing_topic_lists_present_ones(tmp_path):
     path = _raw_json_log(tmp_path / "a.mcap", [m for m in _steps(3) if m[0] != "/perception/gate"])
     with pytest.raises(
         LogError,
-        match=r"topic /perception/gate is missing \(topics present: /drone/pose, /policy/cmd\)",
+        match=r"no topic matches /perception/gate, /perception/gate/gate_\* "
+        r"\(topics present: /drone/pose, /policy/cmd\)",
     ):
         read_log(path)
     log = read_log(path, LogTopics(gate=None))
@@ -1129,7 +1185,7 @@ def test_copy_messages_copies_every_message(tmp_path, chunk_size):
     src = _write_log(tmp_path / "in.mcap", "ros2", n=300, diagnostics=True)
     out = tmp_path / "out.mcap"
     with LogWriter(out, "ros2", chunk_size=chunk_size) as w:
-        assert w.copy_messages(iter_log_messages(src, decode=False)) == w.message_count == 6 * 300 + 8
+        assert w.copy_messages(iter_log_messages(src, decode=False)) == w.message_count == 6 * 300 + 1
         w.write_safe_command(T0, [1, 2, 3], "body")
     got = _all_messages(out)
     assert got[:-1] == _all_messages(src)

@@ -282,7 +282,7 @@ def test_ros2_simulated_log(tmp_path, replay_map):
     assert (s_out.name, s_out.data, c_out.message_encoding) == (s_in.name, s_in.data, c_in.message_encoding)
     assert len(got["/sbc/safe_cmd"]) == len(got["/sbc/diagnostics"]) == len(got["/sbc/arrows"]) == s.steps
     u, frames = safe_ros2(out)
-    assert frames == {"body"}  # the simulator commands in the body frame; the output stays in it
+    assert frames == {"base_link"}  # the simulator commands in the body frame (REP 105); the output stays in it
     assert np.linalg.norm(u, axis=1).max() <= CFG.alpha_mps + 1e-9
 
 

@@ -30,7 +30,7 @@ from sbc_cli.cli.app import app
 from sbc_cli.errors import LogError
 from sbc_cli.frames import slerp_quaternions
 from sbc_cli.gate import gate_distance_m
-from sbc_cli.logs import LogTopics, LogWarning, read_log
+from sbc_cli.logs import DEFAULT_TOPICS, LogTopics, LogWarning, read_log
 from sbc_cli.logs.tf import TfTree, gate_frames_matching, tf_tree
 from sbc_cli.logs.tf_messages import TfCollector, tf_schema_standard
 
@@ -470,6 +470,37 @@ def test_gate_frames_are_truth_when_the_log_has_estimates(tmp_path):
     assert flight.truth_gate_id.tolist() == [0] and len(flight.fixed_gate_id) == 0
     np.testing.assert_allclose(flight.truth_position_m, [GATE])
     np.testing.assert_allclose(flight.gate_position_m, np.tile(GATE + 0.1, (5, 1)))
+
+
+def test_default_gate_frames_are_the_truth_of_a_log_with_estimates(tmp_path):
+    """Without gate_frames, static TF frames gate_<id> are the true gates of a log that has estimates (on the
+    default topics: here the per-gate /perception/gate/gate_0) and no truth topic (sbc's ROS 2 logs); they
+    make no estimates or fixed gates, a truth topic wins, and moving gate frames are left alone."""
+    ts = typestore()
+    est = [
+        ("/perception/gate/gate_0", T0 + i * DT, pose_stamped(ts, T0 + i * DT, "base_link", (1.0, 0, 0), IDENT))
+        for i in range(5)
+    ]
+    defaults = dict(gate=DEFAULT_TOPICS.gate, truth=DEFAULT_TOPICS.truth)
+    path, _ = issue_bag(tmp_path / "a", extra=est)
+    flight = read(path, **defaults)
+    assert flight.gate_id.tolist() == [0] * 5 and flight.gate_frame == "drone"
+    assert flight.truth_gate_id.tolist() == [0] and len(flight.fixed_gate_id) == 0
+    np.testing.assert_allclose(flight.truth_position_m, [GATE])
+    np.testing.assert_allclose(flight.truth_quat_xyzw, [IDENT])
+    assert not read(path, **defaults, tf_topics=()).has_truth  # the tree not read: no truth
+    # no estimates: the frames stay TF frames (gate_frames makes them gates)
+    path, _ = issue_bag(tmp_path / "b")
+    flight = read(path, **defaults | {"gate": None})
+    assert not flight.has_truth and len(flight.fixed_gate_id) == 0 and len(flight.gate_id) == 0
+    # a truth topic of the log's own wins
+    truth = [("/truth/gates", T0, pose_stamped(ts, T0, "world/gate_0", (9.0, 9.0, 9.0), IDENT))]
+    path, _ = issue_bag(tmp_path / "c", extra=est + truth)
+    np.testing.assert_allclose(read(path, **defaults).truth_position_m, [(9.0, 9.0, 9.0)])
+    # a moving gate frame: not sbc's static gates, so none is taken
+    moving = [("/tf", T0 + i * DT + 1, tf_message(ts, [(T0, "odom", "gate_7", (i, 0, 0), IDENT)])) for i in range(4)]
+    path, _ = issue_bag(tmp_path / "d", extra=est + moving)
+    assert not read(path, **defaults).has_truth
 
 
 def test_dynamic_gate_frames_are_world_estimates_at_their_tf_times(tmp_path):

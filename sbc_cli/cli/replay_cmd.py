@@ -86,7 +86,7 @@ def replay_cmd(
         typer.Option(
             "--gate-topic",
             help="Gate pose topic; repeatable, globs ('/gates/*/pose': the id is the trailing integer of "
-            "what * matched). [default: /perception/gate]",
+            "what * matched). [default: /perception/gate and /perception/gate/gate_*]",
         ),
     ] = None,
     # TF trees (issue 13, item 2): list options so that a second value is refused, not kept silently
@@ -153,7 +153,7 @@ def replay_cmd(
     map grid; the summary counts the others by reason (stale pose, no gate estimate, no fresh estimate, outside
     every map) and the skipped messages by topic and reason. A replay that checked no command is an error.
     """
-    from ..logs import LogTopics
+    from ..logs import DEFAULT_TOPICS, LogTopics
     from ..replay import parse_body, replay_many
 
     guards.check("--max-age-s", max_age_s)
@@ -164,7 +164,7 @@ def replay_cmd(
     cmd_frame = _one("--cmd-frame", cmd_frame, None)
     cmd_field = _one("--cmd-field", cmd_field, None)
     time_source = _one("--time", time_source, "log")
-    gates = tuple(t for t in (gate_topic or ["/perception/gate"]) if t)
+    gates = tuple(t for t in (gate_topic or DEFAULT_TOPICS.gate) if t)
     shape = parse_body(body) if body else None
     guards.check_all("--body", shape.size_m if shape else None)
     config = filter_config(gamma, radius_m, alpha_mps, noise_box_mps, noise_ball_mps)

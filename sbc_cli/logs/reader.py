@@ -11,9 +11,12 @@ default topic       JSON schema                  ROS 2 type (CDR)
                                                  ``nav_msgs/msg/Odometry``
 ``/policy/cmd``     ``sbc.VelocityCommand``      ``geometry_msgs/msg/TwistStamped`` or
                                                  ``nav_msgs/msg/Odometry`` (twist)
-``/perception/gate`` ``sbc.GateEstimate``        ``geometry_msgs/msg/PoseStamped``, frame_id
-                                                 ``"drone/gate_<id>"`` or ``"world/gate_<id>"``
-``/truth/gates``    ``sbc.GateTruth``            ``geometry_msgs/msg/PoseStamped``, one per gate
+``/perception/gate`` ``sbc.GateEstimate``        ``geometry_msgs/msg/PoseStamped`` on
+                                                 ``/perception/gate/gate_<id>``, frame_id
+                                                 ``base_link`` or ``world`` (old sbc logs: one
+                                                 topic, frame_id ``"drone/gate_<id>"``)
+``/truth/gates``    ``sbc.GateTruth``            ``/tf_static`` ``world -> gate_<id>`` (old sbc
+                                                 logs: ``PoseStamped``, one per gate)
 =================== ============================ ==========================================
 
 Reading is one linear pass over the records (:class:`.scan.Scan`; no summary section

@@ -19,9 +19,13 @@ __all__ = [
     "ROS2_MSGDEFS",
     "OUTPUT_MSGDEFS",
     "PX4_TYPES",
+    "ROS_BODY_FRAME",
+    "ROS_WORLD_FRAME",
+    "TF_STATIC_QOS",
     "canonical_type",
     "command_frame",
     "gate_frame",
+    "gate_frame_name",
     "gate_pose_frame",
     "gate_topic_id",
     "mavros_command_frame",
@@ -95,6 +99,15 @@ ROS2_MSGDEFS = {
         "float32[3] velocity\nfloat32[3] angular_velocity\n"
         "float32[3] position_variance\nfloat32[3] orientation_variance\nfloat32[3] velocity_variance\n"
         "uint8 reset_counter\nint8 quality\n"
+    ),
+    "tf2_msgs/msg/TFMessage": _msgdef(
+        "geometry_msgs/TransformStamped[] transforms\n",
+        "MSG: geometry_msgs/TransformStamped\nstd_msgs/Header header\nstring child_frame_id\nTransform transform\n",
+        _HEADER,
+        _TIME,
+        "MSG: geometry_msgs/Transform\nVector3 translation\nQuaternion rotation\n",
+        _VEC3,
+        _QUAT,
     ),
     "nav_msgs/msg/Odometry": _msgdef(
         "std_msgs/Header header\nstring child_frame_id\n"
@@ -170,6 +183,18 @@ ROLE_TYPES = {
 
 #: MCAP metadata record with the gate-estimate error bounds of a ROS 2 log
 BOUNDS_METADATA = "sbc.gate_error_bounds"
+
+#: the frames sbc's ROS 2 writer expresses data in (REP 103/105): the ENU world and the FLU body
+ROS_WORLD_FRAME = "world"
+ROS_BODY_FRAME = "base_link"
+
+#: offered_qos_profiles (rosbag2's channel metadata, YAML) of a latched topic: keep last 1, reliable,
+#: transient local (tf2's StaticTransformBroadcaster), so that ``ros2 bag play`` latches /tf_static
+TF_STATIC_QOS = (
+    "- history: 1\n  depth: 1\n  reliability: 1\n  durability: 1\n"
+    "  deadline:\n    sec: 0\n    nsec: 0\n  lifespan:\n    sec: 0\n    nsec: 0\n  liveliness: 1\n"
+    "  liveliness_lease_duration:\n    sec: 0\n    nsec: 0\n  avoid_ros_namespace_conventions: false"
+)
 
 # ROS 2 frame names: world frames (REP 105), and the drone's body frame
 _WORLD_FRAMES = {"world", "map"}
@@ -263,7 +288,13 @@ def gate_topic_id(pattern: str, topic: str) -> int:
     return int(found.group(1))
 
 
+def gate_frame_name(gate_id: int) -> str:
+    """The name sbc's ROS 2 writer gives gate ``gate_id``: its TF frame and its topic's last segment (``gate_3``)."""
+    return f"gate_{int(gate_id)}"
+
+
 def gate_frame(frame_id: str) -> tuple[str, int] | None:
-    """(frame, gate id) of a ROS 2 gate frame name ``"drone/gate_3"``, or None."""
+    """(frame, gate id) of the ``header.frame_id`` ``"drone/gate_3"`` of old sbc ROS 2 logs (their own
+    convention, still read; sbc now writes the id in the topic or the TF ``child_frame_id``), or None."""
     match = _GATE_FRAME_RE.match(frame_id)
     return (match.group(1), int(match.group(2))) if match else None

@@ -16,6 +16,10 @@
   gives world-frame estimates at its TF sample times (fresh ones). With gate estimates they
   are the true gate poses (``truth_*``; a moving gate's latest fresh pose), unless the log
   has a truth topic of its own.
+* ``gate_frames`` not given: a log with gate estimates and no truth topic takes its frames
+  :data:`~.types.DEFAULT_GATE_FRAMES` (``gate_<id>``) that are static to the world as the true gates
+  (sbc's ROS 2 logs: ``/tf_static`` ``world -> gate_<id>``); nothing else changes, and frames that do
+  not fit (no world, a moving gate, two frames of one id) are left alone.
 * The world frame (``world_frame``; else ``world``, else ``map``, else the tree's one root)
   is announced with a :class:`~.types.LogWarning` when it was not named and is not ``world``.
 """
@@ -30,7 +34,7 @@ import numpy as np
 from ..errors import LogError
 from ..frames import WXYZ_COLUMNS_OF_XYZW, concatenate_quaternions, quaternion_xyzw_from_wxyz, rotation_from_quaternion
 from .tf import TfTree, gate_frames_matching
-from .types import FlightLog, LogTopics, LogWarning
+from .types import DEFAULT_GATE_FRAMES, FlightLog, LogTopics, LogWarning
 
 __all__ = ["LEGACY_WORLD_FRAMES", "apply_tf", "world_from_frame"]
 
@@ -163,6 +167,8 @@ def apply_tf(
 
     if topics.gate_frames:
         changes.update(_gates_from_frames(flight, tree, topics, world, max_age_ns))
+    elif len(flight.gate_id) and not flight.has_truth:
+        changes.update(_default_gate_truth(tree, topics, world))
     changes.update(skipped=dict(sorted(skipped.items())), warnings=tuple(problems))
     return dataclasses.replace(flight, **changes)
 
@@ -184,6 +190,29 @@ def _count(skipped, problems, topic: str, n: int, frame: str, world: str) -> Non
     if n:
         skipped[topic] = skipped.get(topic, 0) + n
         problems.append(f"skipped {n} messages on {topic}: no fresh TF {world} -> {frame} at their time")
+
+
+def _default_gate_truth(tree: TfTree, topics: LogTopics, world: str | None) -> dict:
+    """The truth fields of the static frames :data:`DEFAULT_GATE_FRAMES` (see the module docstring), or {}."""
+    import fnmatch
+
+    if not any(fnmatch.fnmatchcase(f, DEFAULT_GATE_FRAMES) for f in tree.frames):
+        return {}
+    world = world or topics.world_frame or "world"  # the world the log's poses are in, not a guessed root
+    if world not in tree.frames:
+        return {}
+    try:
+        frames = gate_frames_matching(tree, DEFAULT_GATE_FRAMES, tree.path)
+        if not all(tree.is_static(frame, world) for frame in frames.values()):
+            return {}
+        rows = [(gid, *tree.lookup(frame, np.zeros(1, np.int64), world)[:2]) for gid, frame in frames.items()]
+    except LogError:  # not the gates of sbc's logs (no world, a frame without an id, ...): not the truth
+        return {}
+    return dict(
+        truth_gate_id=np.array([r[0] for r in rows], np.int64),
+        truth_position_m=np.array([r[1][0] for r in rows]).reshape(-1, 3),
+        truth_quat_xyzw=np.array([r[2][0] for r in rows]).reshape(-1, 4),
+    )
 
 
 def _gates_from_frames(flight: FlightLog, tree: TfTree, topics: LogTopics, world: str, max_age_ns: int) -> dict:

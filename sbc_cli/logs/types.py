@@ -10,6 +10,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 __all__ = [
+    "DEFAULT_GATE_FRAMES",
     "DEFAULT_OUTPUTS",
     "DEFAULT_TOPICS",
     "ChannelInfo",
@@ -25,24 +26,32 @@ class LogWarning(UserWarning):
     """A log was read only in part (truncated, corrupted chunk, skipped messages)."""
 
 
+#: the TF frames read as the true gates when ``gate_frames`` is not given (sbc's ROS 2 logs: ``/tf_static``
+#: ``world -> gate_<id>``), only where they are static, the log has gate estimates and no truth topic
+DEFAULT_GATE_FRAMES = "gate_*"
+
+
 class LogTopics(NamedTuple):
     """Topics :func:`read_log` reads. ``gate`` or ``truth`` set to None is not read.
 
     ``gate`` may be several topics and globs (``"/gates/*/pose"``: ``*`` within one path segment,
-    the gate id being the trailing integer of what it matched). ``cmd_field``: a dotted path to
+    the gate id being the trailing integer of what it matched); the default reads sbc's JSON
+    estimates (and old ROS 2 logs) on ``/perception/gate`` and its ROS 2 per-gate topics
+    ``/perception/gate/gate_<id>``. ``cmd_field``: a dotted path to
     the command's 3-vector (``"twist.linear"``, ``"velocity"``) in messages of any type.
     ``time_source``: ``"log"`` (MCAP log time) or ``"stamp"`` (the messages' own ``header.stamp``,
     px4 ``timestamp``).
     TF (:mod:`sbc_cli.logs.tf`): ``pose_frame`` set, the drone pose is the transform
     world -> ``pose_frame`` at the command times (``pose`` is not read); ``gate_frames``, a
-    glob of TF frames that are the gates (id: the trailing integer); ``world_frame`` (None:
+    glob of TF frames that are the gates (id: the trailing integer; not given, static frames
+    :data:`DEFAULT_GATE_FRAMES` are the truth of a log with estimates); ``world_frame`` (None:
     ``world``, else ``map``, else the tree's root); ``tf_topics``, the TFMessage topics
     (a topic named ``.../tf_static`` is latched).
     """
 
     pose: str = "/drone/pose"
     command: str = "/policy/cmd"
-    gate: str | tuple[str, ...] | None = "/perception/gate"
+    gate: str | tuple[str, ...] | None = ("/perception/gate", "/perception/gate/gate_*")
     truth: str | None = "/truth/gates"
     cmd_field: str | None = None
     time_source: str = "log"

@@ -42,7 +42,18 @@ from .render import (
     str_texts,
     table_texts,
 )
-from .schemas import BOUNDS_METADATA, OUTPUT_MSGDEFS, ROS2_MSGDEFS, canonical_type, schema_bytes
+from .schemas import (
+    BOUNDS_METADATA,
+    OUTPUT_MSGDEFS,
+    ROS2_MSGDEFS,
+    ROS_BODY_FRAME,
+    ROS_WORLD_FRAME,
+    TF_STATIC_QOS,
+    canonical_type,
+    gate_frame_name,
+    schema_bytes,
+)
+from .tf_messages import TF_TYPE, is_static_topic
 from .types import DEFAULT_OUTPUTS, DEFAULT_TOPICS, ChannelInfo, LogMessage, LogTopics, OutputTopics
 
 #: command types the writer writes (``like`` an input command channel of one of them)
@@ -61,6 +72,16 @@ DIAGNOSTICS_TYPE = "sbc_msgs/msg/FilterDiagnostics"
 ARROWS_TYPE = "visualization_msgs/msg/MarkerArray"
 
 _NS = 1_000_000_000
+# sbc's frame names -> the REP 103/105 frames its ROS 2 messages are expressed in
+_ROS_FRAMES = {"world": ROS_WORLD_FRAME, "body": ROS_BODY_FRAME, "drone": ROS_BODY_FRAME}
+
+
+def _gate_base(gate) -> str:
+    """The topic gate estimates are written on: the first of ``LogTopics.gate`` that is no glob."""
+    for topic in (gate,) if isinstance(gate, str) else tuple(gate or ()):
+        if "*" not in topic and "?" not in topic:
+            return topic
+    raise InputError(f"gate topics {gate!r} name no topic to write (only globs)", parameter="topics")
 
 
 def _stamp(time_ns: int) -> dict:
@@ -283,14 +304,24 @@ class LogWriter:
         time_ns = int(time_ns)
         self._mcap.add_message(channel_id, time_ns, data, time_ns, self._count(channel_id))
 
-    def write_ros2(self, topic: str, type_name: str, message: dict, time_ns: int, msgdef: str | None = None) -> None:
-        """Write one ROS 2 (CDR) message; ``msgdef`` defaults to :data:`ROS2_MSGDEFS`."""
-        encoder, channel_id = self._ros_channel(topic, type_name, msgdef)
+    def write_ros2(
+        self,
+        topic: str,
+        type_name: str,
+        message: dict,
+        time_ns: int,
+        msgdef: str | None = None,
+        *,
+        metadata: Mapping[str, str] | None = None,
+    ) -> None:
+        """Write one ROS 2 (CDR) message; ``msgdef`` defaults to :data:`ROS2_MSGDEFS`; ``metadata``: the
+        channel's, when this message opens it (``offered_qos_profiles``)."""
+        encoder, channel_id = self._ros_channel(topic, type_name, msgdef, metadata)
         self._refuse_non_finite_leaves(topic, message)
         time_ns = int(time_ns)
         self._mcap.add_message(channel_id, time_ns, encoder(message), time_ns, self._count(topic))
 
-    def _ros_channel(self, topic: str, type_name: str, msgdef: str | None) -> tuple:
+    def _ros_channel(self, topic: str, type_name: str, msgdef: str | None, metadata=None) -> tuple:
         """(CDR encoder, channel id) for messages of ``type_name`` with ``msgdef`` on ``topic``.
 
         As mcap_ros2's Writer: one schema per (type, definition), one encoder per schema,
@@ -310,7 +341,7 @@ class LogWriter:
         schema_id, encoder = schema
         channel_id = self._ros_channels.get(topic)
         if channel_id is None:
-            channel_id = self._ros_channels[topic] = self._mcap.register_channel(topic, "cdr", schema_id)
+            channel_id = self._ros_channels[topic] = self._mcap.register_channel(topic, "cdr", schema_id, metadata)
         return encoder, channel_id
 
     def _json_channel(self, topic: str, schema_name: str) -> int:
@@ -419,16 +450,19 @@ class LogWriter:
         topic: str | None = None,
         ros2_type: str = "geometry_msgs/msg/PoseStamped",
     ) -> None:
-        """Write the drone pose (world frame): position (3,) m, orientation (4,) x, y, z, w."""
+        """Write the drone pose (world frame): position (3,) m, orientation (4,) x, y, z, w.
+
+        ROS 2: ``header.frame_id`` ``world`` (REP 105); an Odometry's ``child_frame_id`` ``base_link``."""
         topic = topic or self.topics.pose
         pose = {"position": _vec(position_m), "orientation": _quat(quat_xyzw)}
         if self.encoding == "json":
             payload = {"timestamp": _stamp(time_ns), "frame_id": "world", "pose": pose}
             self.write_json(topic, "foxglove.PoseInFrame", payload, time_ns)
         elif ros2_type == "nav_msgs/msg/Odometry":
-            self.write_ros2(topic, ros2_type, _odometry(time_ns, "world", "body", pose, (0, 0, 0)), time_ns)
+            odometry = _odometry(time_ns, ROS_WORLD_FRAME, ROS_BODY_FRAME, pose, (0, 0, 0))
+            self.write_ros2(topic, ros2_type, odometry, time_ns)
         else:
-            message = {"header": {"stamp": _ros_stamp(time_ns), "frame_id": "world"}, "pose": pose}
+            message = {"header": {"stamp": _ros_stamp(time_ns), "frame_id": ROS_WORLD_FRAME}, "pose": pose}
             self.write_ros2(topic, "geometry_msgs/msg/PoseStamped", message, time_ns)
 
     def write_command(
@@ -448,14 +482,14 @@ class LogWriter:
         message is :meth:`write_commands`'s for one row, written as the other per-step
         messages are (a block costs more to set up than one message takes). ``frame_id``:
         the frame name written (``header.frame_id``, an Odometry's ``child_frame_id``; default
-        ``frame``), e.g. the input's ``base_link``.
+        the REP 105 frame of ``frame``: ``world`` or ``base_link``), e.g. the input's own name.
         """
         topic = topic or self.topics.command
         kind, type_name, msgdef = self._command_kind(frame, like)
         if kind in ("geometry_msgs/msg/Twist", "px4_msgs/msg/TrajectorySetpoint"):  # the batch writer's messages
             self.write_commands([time_ns], [velocity_mps], frame, topic=topic, like=like, frame_id=frame_id)
             return
-        name = frame if frame_id is None else frame_id
+        name = _ROS_FRAMES[frame] if frame_id is None else frame_id
         velocity = _vec(velocity_mps)
         if kind == "sbc.VelocityCommand":
             self.write_json(topic, kind, {"timestamp": _stamp(time_ns), "frame_id": frame, "linear": velocity}, time_ns)
@@ -465,7 +499,8 @@ class LogWriter:
             self.write_ros2(topic, type_name, message, time_ns, msgdef)
         else:  # nav_msgs/msg/Odometry
             pose = {"position": _vec((0, 0, 0)), "orientation": _quat((0, 0, 0, 1))}
-            self.write_ros2(topic, type_name, _odometry(time_ns, "world", name, pose, velocity_mps), time_ns, msgdef)
+            odometry = _odometry(time_ns, ROS_WORLD_FRAME, name, pose, velocity_mps)
+            self.write_ros2(topic, type_name, odometry, time_ns, msgdef)
 
     def write_commands(
         self,
@@ -488,7 +523,7 @@ class LogWriter:
         self._require_open()
         topic = topic or self.topics.command
         kind, type_name, msgdef = self._command_kind(frame, like)
-        name = frame if frame_id is None else frame_id
+        name = _ROS_FRAMES[frame] if frame_id is None else frame_id
         times, secs, nsecs = _stamps(times_ns)
         k = len(times)
         v = _rows(velocities_mps, k, 3, "velocities_mps")
@@ -518,7 +553,7 @@ class LogWriter:
             pose = {"position": _vec((0, 0, 0)), "orientation": _quat((0, 0, 0, 1))}
 
             def build(s, ns, x, y, z):
-                return _odometry(s * _NS + ns, "world", name, pose, (x, y, z))
+                return _odometry(s * _NS + ns, ROS_WORLD_FRAME, name, pose, (x, y, z))
 
         block = cdr_block(encoder, build, secs, nsecs, v) if k > 8 else None
         if block is None:  # few messages (probing costs three encodings), or an odd layout
@@ -581,10 +616,14 @@ class LogWriter:
     ) -> None:
         """Write a perceived gate pose in ``frame`` ("drone" or "world") with its error bounds.
 
-        In ROS 2 logs the bounds are not per message: write them once with
-        :meth:`write_gate_error_bounds`.
+        ``topic`` (default: the first of ``topics.gate`` that is no glob, ``/perception/gate``) holds
+        every gate's ``sbc.GateEstimate`` in JSON logs. ROS 2 logs keep the ecosystem's conventions:
+        each gate its own ``geometry_msgs/msg/PoseStamped`` topic ``<topic>/gate_<id>`` (the id is the
+        topic's), ``header.frame_id`` the frame the pose is expressed in, ``base_link`` (the drone's
+        FLU body frame, REP 105) or ``world`` (ENU); the bounds are not per message: write them
+        once with :meth:`write_gate_error_bounds`.
         """
-        topic = topic or self.topics.gate
+        topic = topic or _gate_base(self.topics.gate)
         if frame not in ("world", "drone"):
             raise InputError(f"gate estimate frame must be 'world' or 'drone', not {frame!r}")
         pose = {"position": _vec(position_m), "orientation": _quat(quat_xyzw)}
@@ -599,8 +638,9 @@ class LogWriter:
             }
             self.write_json(topic, "sbc.GateEstimate", payload, time_ns)
         else:
-            header = {"stamp": _ros_stamp(time_ns), "frame_id": f"{frame}/gate_{int(gate_id)}"}
-            self.write_ros2(topic, "geometry_msgs/msg/PoseStamped", {"header": header, "pose": pose}, time_ns)
+            gate_topic = f"{topic.rstrip('/')}/{gate_frame_name(gate_id)}"
+            header = {"stamp": _ros_stamp(time_ns), "frame_id": _ROS_FRAMES[frame]}
+            self.write_ros2(gate_topic, "geometry_msgs/msg/PoseStamped", {"header": header, "pose": pose}, time_ns)
 
     def write_gate_error_bounds(self, translation_bound_m, yaw_bound_deg: float) -> None:
         """Record the gate-estimate error bounds as metadata (how ROS 2 logs carry them)."""
@@ -615,8 +655,14 @@ class LogWriter:
         )
 
     def write_gate_truth(self, time_ns: int, gate_ids, positions_m, quats_xyzw, *, topic: str | None = None) -> None:
-        """Write the true poses of all gates: ids (g,), positions (g, 3) m, quaternions (g, 4)."""
-        topic = topic or self.topics.truth
+        """Write the true poses of all gates: ids (g,), positions (g, 3) m, quaternions (g, 4), world frame.
+
+        JSON logs: one ``sbc.GateTruth`` on ``topic`` (default ``topics.truth``). ROS 2 logs: the gates
+        are fixed frames of the TF tree, one ``tf2_msgs/msg/TFMessage`` on ``topic`` (default the
+        ``.../tf_static`` of ``topics.tf_topics``: latched, its channel offering transient-local QoS)
+        with a transform ``world -> gate_<id>`` per gate (``child_frame_id`` names the gate). Write it
+        once: a later static transform of the same gate replaces the earlier (tf2's static cache).
+        """
         ids = np.asarray(gate_ids, dtype=np.int64).reshape(-1)
         pos = np.asarray(positions_m, dtype=float).reshape(-1, 3)
         quat = np.asarray(quats_xyzw, dtype=float).reshape(-1, 4)
@@ -628,12 +674,21 @@ class LogWriter:
                 for i, p, q in zip(ids, pos, quat, strict=True)
             ]
             payload = {"timestamp": _stamp(time_ns), "frame_id": "world", "gates": gates}
-            self.write_json(topic, "sbc.GateTruth", payload, time_ns)
+            self.write_json(topic or self.topics.truth, "sbc.GateTruth", payload, time_ns)
             return
-        for i, p, q in zip(ids, pos, quat, strict=True):
-            header = {"stamp": _ros_stamp(time_ns), "frame_id": f"world/gate_{int(i)}"}
-            pose = {"position": _vec(p), "orientation": _quat(q)}
-            self.write_ros2(topic, "geometry_msgs/msg/PoseStamped", {"header": header, "pose": pose}, time_ns)
+        if topic is None:
+            topic = next((t for t in self.topics.tf_topics if is_static_topic(t)), "/tf_static")
+        header = {"stamp": _ros_stamp(time_ns), "frame_id": ROS_WORLD_FRAME}
+        transforms = [
+            {
+                "header": header,
+                "child_frame_id": gate_frame_name(i),
+                "transform": {"translation": _vec(p), "rotation": _quat(q)},
+            }
+            for i, p, q in zip(ids, pos, quat, strict=True)
+        ]
+        metadata = {"offered_qos_profiles": TF_STATIC_QOS} if is_static_topic(topic) else None
+        self.write_ros2(topic, TF_TYPE, {"transforms": transforms}, time_ns, metadata=metadata)
 
     # -- safety filter outputs (JSON in both encodings)
     def write_diagnostics_batch(
