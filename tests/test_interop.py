@@ -389,13 +389,10 @@ def test_rosbags_refuses_json_logs_by_profile(flights):
 def test_a_simulated_ros2_log_keeps_the_ros_conventions(flights, read):
     """``sbc simulate --encoding ros2`` read by rosbags' AnyReader and mcap_ros2: each gate estimate is a
     PoseStamped on ``/perception/gate/gate_<id>`` in ``base_link`` (the FLU body frame, REP 105), the drone
-    pose is in ``world``, the commands in ``base_link``; the true gates are one TFMessage on a latched
-    (transient-local) ``/tf_static``, ``world -> gate_<id>`` at the JSON twin's true poses. No frame_id
-    names a gate: identity is the topic's or the TF child's."""
+    pose is in ``world``, the commands in ``base_link``; the true gates are one TFMessage on ``/tf_static``,
+    ``world -> gate_<id>`` at the JSON twin's true poses. No frame_id names a gate: identity is the topic's
+    or the TF child's."""
     import re
-
-    from rosbags.highlevel import AnyReader
-    from rosbags.interfaces import QosDurability
 
     path = flights["simulate-ros2"][0]
     got = _rosbags_read(path)
@@ -421,9 +418,6 @@ def test_a_simulated_ros2_log_keeps_the_ros_conventions(flights, read):
     # mcap_ros2 decodes the same TF message
     (ros_tf,) = _by_topic(read("simulate-ros2")["messages"])["/tf_static"]
     assert [(x["header"]["frame_id"], x["child_frame_id"]) for x in ros_tf["transforms"]] == list(tf)
-    with AnyReader([path]) as reader:
-        (conn,) = [c for c in reader.connections if c.topic == "/tf_static"]
-        assert [q.durability for q in conn.ext.offered_qos_profiles] == [QosDurability.TRANSIENT_LOCAL]
 
 
 def _replay_cli(*args) -> dict:

@@ -24,6 +24,7 @@ from .reader import read_log
 from .scan import MAX_CHUNK_BYTES, MAX_CHUNK_RATIO, summary_message_counts
 from .schemas import BOUNDS_METADATA, JSON_SCHEMAS, ROS2_MSGDEFS, load_schema
 from .types import (
+    DEFAULT_GATE_FRAMES,
     DEFAULT_OUTPUTS,
     DEFAULT_TOPICS,
     ChannelInfo,
@@ -40,6 +41,7 @@ __all__ = [
     "OutputTopics",
     "DEFAULT_TOPICS",
     "DEFAULT_OUTPUTS",
+    "DEFAULT_GATE_FRAMES",
     "ChannelInfo",
     "LogMessage",
     "FlightLog",

@@ -326,7 +326,7 @@ class _LogReader:
         except ValueError as exc:
             if "*" in pattern or "?" in pattern:  # a glob is for per-gate topics: each must name its gate
                 raise LogError(f"{exc} (gate topics {', '.join(self.gate_patterns)})", self.path) from None
-            why = str(exc)  # a single topic: sbc's 'world/gate_<id>' frame names may give the ids
+            why = str(exc)  # a single topic: old sbc logs' 'world/gate_<id>' frame names may give the ids
         row = partial(gate_row, kind, topic_id=gate_id, topic_error=why)
         return _Route(acc, role, kind, decode, _one_row(row), True, None, gate_id)
 

@@ -21,7 +21,6 @@ __all__ = [
     "PX4_TYPES",
     "ROS_BODY_FRAME",
     "ROS_WORLD_FRAME",
-    "TF_STATIC_QOS",
     "canonical_type",
     "command_frame",
     "gate_frame",
@@ -187,14 +186,6 @@ BOUNDS_METADATA = "sbc.gate_error_bounds"
 #: the frames sbc's ROS 2 writer expresses data in (REP 103/105): the ENU world and the FLU body
 ROS_WORLD_FRAME = "world"
 ROS_BODY_FRAME = "base_link"
-
-#: offered_qos_profiles (rosbag2's channel metadata, YAML) of a latched topic: keep last 1, reliable,
-#: transient local (tf2's StaticTransformBroadcaster), so that ``ros2 bag play`` latches /tf_static
-TF_STATIC_QOS = (
-    "- history: 1\n  depth: 1\n  reliability: 1\n  durability: 1\n"
-    "  deadline:\n    sec: 0\n    nsec: 0\n  lifespan:\n    sec: 0\n    nsec: 0\n  liveliness: 1\n"
-    "  liveliness_lease_duration:\n    sec: 0\n    nsec: 0\n  avoid_ros_namespace_conventions: false"
-)
 
 # ROS 2 frame names: world frames (REP 105), and the drone's body frame
 _WORLD_FRAMES = {"world", "map"}

@@ -157,7 +157,8 @@ def apply_tf(
     )
     if resolve_gate and gate_frame != world:
         t, p, q, keep = _resolved(tree, gate_frame, world, flight.gate_time_ns, max_age_ns, "gate estimate")
-        _count(skipped, problems, str(topics.gate), len(flight.gate_time_ns) - len(keep), gate_frame, world)
+        gates = topics.gate if isinstance(topics.gate, str) else ", ".join(topics.gate or ())
+        _count(skipped, problems, gates, len(flight.gate_time_ns) - len(keep), gate_frame, world)
         pos, quat = world_from_frame(p, q, flight.gate_position_m[keep], flight.gate_quat_xyzw[keep])
         gate = {k: v[keep] for k, v in gate.items()}
         gate.update(gate_position_m=pos, gate_quat_xyzw=quat)

@@ -48,7 +48,6 @@ from .schemas import (
     ROS2_MSGDEFS,
     ROS_BODY_FRAME,
     ROS_WORLD_FRAME,
-    TF_STATIC_QOS,
     canonical_type,
     gate_frame_name,
     schema_bytes,
@@ -304,24 +303,14 @@ class LogWriter:
         time_ns = int(time_ns)
         self._mcap.add_message(channel_id, time_ns, data, time_ns, self._count(channel_id))
 
-    def write_ros2(
-        self,
-        topic: str,
-        type_name: str,
-        message: dict,
-        time_ns: int,
-        msgdef: str | None = None,
-        *,
-        metadata: Mapping[str, str] | None = None,
-    ) -> None:
-        """Write one ROS 2 (CDR) message; ``msgdef`` defaults to :data:`ROS2_MSGDEFS`; ``metadata``: the
-        channel's, when this message opens it (``offered_qos_profiles``)."""
-        encoder, channel_id = self._ros_channel(topic, type_name, msgdef, metadata)
+    def write_ros2(self, topic: str, type_name: str, message: dict, time_ns: int, msgdef: str | None = None) -> None:
+        """Write one ROS 2 (CDR) message; ``msgdef`` defaults to :data:`ROS2_MSGDEFS`."""
+        encoder, channel_id = self._ros_channel(topic, type_name, msgdef)
         self._refuse_non_finite_leaves(topic, message)
         time_ns = int(time_ns)
         self._mcap.add_message(channel_id, time_ns, encoder(message), time_ns, self._count(topic))
 
-    def _ros_channel(self, topic: str, type_name: str, msgdef: str | None, metadata=None) -> tuple:
+    def _ros_channel(self, topic: str, type_name: str, msgdef: str | None) -> tuple:
         """(CDR encoder, channel id) for messages of ``type_name`` with ``msgdef`` on ``topic``.
 
         As mcap_ros2's Writer: one schema per (type, definition), one encoder per schema,
@@ -341,7 +330,7 @@ class LogWriter:
         schema_id, encoder = schema
         channel_id = self._ros_channels.get(topic)
         if channel_id is None:
-            channel_id = self._ros_channels[topic] = self._mcap.register_channel(topic, "cdr", schema_id, metadata)
+            channel_id = self._ros_channels[topic] = self._mcap.register_channel(topic, "cdr", schema_id)
         return encoder, channel_id
 
     def _json_channel(self, topic: str, schema_name: str) -> int:
@@ -659,7 +648,8 @@ class LogWriter:
 
         JSON logs: one ``sbc.GateTruth`` on ``topic`` (default ``topics.truth``). ROS 2 logs: the gates
         are fixed frames of the TF tree, one ``tf2_msgs/msg/TFMessage`` on ``topic`` (default the
-        ``.../tf_static`` of ``topics.tf_topics``: latched, its channel offering transient-local QoS)
+        ``.../tf_static`` of ``topics.tf_topics``, latched by its name as tf2's is; no QoS metadata, see
+        ``docs/log-format.md``)
         with a transform ``world -> gate_<id>`` per gate (``child_frame_id`` names the gate). Write it
         once: a later static transform of the same gate replaces the earlier (tf2's static cache).
         """
@@ -687,8 +677,7 @@ class LogWriter:
             }
             for i, p, q in zip(ids, pos, quat, strict=True)
         ]
-        metadata = {"offered_qos_profiles": TF_STATIC_QOS} if is_static_topic(topic) else None
-        self.write_ros2(topic, TF_TYPE, {"transforms": transforms}, time_ns, metadata=metadata)
+        self.write_ros2(topic, TF_TYPE, {"transforms": transforms}, time_ns)
 
     # -- safety filter outputs (JSON in both encodings)
     def write_diagnostics_batch(
