@@ -380,6 +380,35 @@ def test_old_sbc_ros2_layout_still_reads_with_the_default_topics(tmp_path):
     np.testing.assert_allclose(new.truth_quat_xyzw, TRUTH[2], rtol=0, atol=4e-16)  # TF normalises
 
 
+def test_the_default_per_gate_glob_leaves_other_topics_alone(tmp_path):
+    """Topics only the default glob /perception/gate/gate_* matches but that are no gate estimates (another
+    type, no id), written by mcap_ros2's Writer, are not read with the default topics; named, they are errors."""
+    from mcap_ros2.writer import Writer
+
+    path = tmp_path / "other.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        ps = w.register_msgdef("geometry_msgs/msg/PoseStamped", ROS2_MSGDEFS["geometry_msgs/msg/PoseStamped"])
+        tw = w.register_msgdef("geometry_msgs/msg/TwistStamped", ROS2_MSGDEFS["geometry_msgs/msg/TwistStamped"])
+        for k in range(5):
+            t = T0 + k * DT
+            header = {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": "base_link"}
+            pose = {"position": {"x": 1.0, "y": 0.0, "z": 0.0}, "orientation": {"w": 1.0}}
+            twist = {"linear": {"x": 1.0}, "angular": {}}
+            w.write_message("/drone/pose", ps, {"header": {**header, "frame_id": "world"}, "pose": pose}, log_time=t)
+            w.write_message("/policy/cmd", tw, {"header": header, "twist": twist}, log_time=t)
+            w.write_message("/perception/gate/gate_2", ps, {"header": header, "pose": pose}, log_time=t)
+            w.write_message("/perception/gate/gate_rates", tw, {"header": header, "twist": twist}, log_time=t)
+            w.write_message("/perception/gate/gate_raw", ps, {"header": header, "pose": pose}, log_time=t)
+        w.finish()
+    log = read_log(path)
+    assert log.gate_id.tolist() == [2] * 5 and log.gate_frame == "drone" and log.warnings == ()
+    with pytest.raises(LogError, match="gate_rates has unknown schema"):
+        read_log(path, LogTopics(gate="/perception/gate/gate_*"))
+    with pytest.raises(LogError, match="gate_raw.*no gate id"):
+        read_log(path, LogTopics(gate=("/perception/gate/gate_2", "/perception/gate/gate_r?w")))
+
+
 @pytest.mark.parametrize("encoding", ["json", "ros2"])
 def test_copy_channels_and_add_filter_outputs(tmp_path, encoding):
     src = _write_log(tmp_path / "in.mcap", encoding)

@@ -81,6 +81,8 @@ _NS = 1_000_000_000
 TIME_SOURCES = ("log", "stamp")
 #: bytes of one message listing gates (PoseArray, sbc.GateTruth): ~18 k poses
 MAX_MULTI_ROW_BYTES = 1 << 20
+# the per-gate globs of the default gate topics (sbc's ROS 2 logs), lenient with the topics of other logs
+_DEFAULT_GATE_GLOBS = tuple(p for p in DEFAULT_TOPICS.gate if "*" in p)
 # roles whose messages may share a time (several gates at once); the others strictly increase
 _SAME_TIME_ROLES = ("gate", "truth")
 _MALFORMED = (ValueError, KeyError, TypeError, AttributeError, OverflowError)
@@ -289,7 +291,7 @@ class _LogReader:
         acc = self.per_topic.get(topic)
         if acc is None:
             role = self.role_of.get(topic)
-            if role is None and matches_gate_topic(self.gate_patterns, topic) is not None:
+            if role is None and self._gate_topic(channel_id, topic):
                 role = "gate"
             # an announced count beyond one message per 16 bytes of file is not believed
             capacity = min(self.hints.get(topic, 0), self.file_size // 16) if role is not None else 0
@@ -305,6 +307,23 @@ class _LogReader:
             route = self._reading(acc, role, kind, self.decoders.decoder(channel_id))
         self.routes[channel_id] = route
         return route
+
+    def _gate_topic(self, channel_id: int, topic: str) -> bool:
+        """``topic`` is read for gates: a gate topic or glob matches it, unless only the default per-gate glob
+        does and it is no gate topic of sbc's (another type, no id): the defaults do not fail on other logs."""
+        pattern = matches_gate_topic(self.gate_patterns, topic)
+        if pattern is None:
+            return False
+        if pattern not in _DEFAULT_GATE_GLOBS or self.topics.gate != DEFAULT_TOPICS.gate:
+            return True
+        info = self.scan.channel_info(channel_id)
+        if canonical_type(info.schema_name) not in ROLE_TYPES["gate"].get(info.message_encoding, ()):
+            return False
+        try:
+            gate_topic_id(pattern, topic)
+        except ValueError:
+            return False
+        return True
 
     def _reading(self, acc: TopicRows, role: str, kind: str, decode) -> _Route:
         """The route of a topic read for ``role``: its row reader, and whether the column reader applies."""
