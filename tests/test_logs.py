@@ -380,6 +380,16 @@ def test_old_sbc_ros2_layout_still_reads_with_the_default_topics(tmp_path):
     np.testing.assert_allclose(new.truth_quat_xyzw, TRUTH[2], rtol=0, atol=4e-16)  # TF normalises
 
 
+@pytest.mark.parametrize("gate_id", [-1, 1.5, float("nan")])
+def test_a_ros2_gate_id_must_be_a_name(tmp_path, gate_id):
+    """A ROS 2 gate's id is in its topic and TF frame name (gate_<id>): one that is no whole number >= 0 is
+    refused (``gate_-1`` would read back as gate 1)."""
+    with LogWriter(tmp_path / "g.mcap", "ros2") as w, pytest.raises(InputError, match="gate id"):
+        w.write_gate_estimate(T0, gate_id, (1, 0, 0), (0, 0, 0, 1), "drone")
+    with LogWriter(tmp_path / "t.mcap", "ros2") as w, pytest.raises(InputError, match="gate id"):
+        w.write_gate_truth(T0, [0, -2], [(0, 0, 0)] * 2, [(0, 0, 0, 1)] * 2)
+
+
 def test_the_default_per_gate_glob_leaves_other_topics_alone(tmp_path):
     """Topics only the default glob /perception/gate/gate_* matches but that are no gate estimates (another
     type, no id), written by mcap_ros2's Writer, are not read with the default topics; named, they are errors."""

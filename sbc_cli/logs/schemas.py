@@ -280,8 +280,18 @@ def gate_topic_id(pattern: str, topic: str) -> int:
 
 
 def gate_frame_name(gate_id: int) -> str:
-    """The name sbc's ROS 2 writer gives gate ``gate_id``: its TF frame and its topic's last segment (``gate_3``)."""
-    return f"gate_{int(gate_id)}"
+    """The name sbc's ROS 2 writer gives gate ``gate_id``: its TF frame and its topic's last segment (``gate_3``).
+
+    InputError for an id that is not a whole number >= 0 (``gate_-1`` would read back as gate 1).
+    """
+    try:
+        gid = int(gate_id)
+        whole = gid >= 0 and gid == gate_id
+    except (TypeError, ValueError, OverflowError):
+        whole = False
+    if not whole:
+        raise InputError(f"gate id {gate_id!r} is not a whole number >= 0 (a ROS 2 gate's name)", parameter="gate_id")
+    return f"gate_{gid}"
 
 
 def gate_frame(frame_id: str) -> tuple[str, int] | None:
