@@ -43,7 +43,8 @@ from sbc_cli.logs import columns as column_reader
 NS = 10**9
 T0 = 1_700_000_000 * NS
 DT = 20_000_000
-POSE, CMD, GATE, TRUTH = DEFAULT_TOPICS[:4]
+POSE, CMD, TRUTH = DEFAULT_TOPICS.pose, DEFAULT_TOPICS.command, DEFAULT_TOPICS.truth
+GATE = DEFAULT_TOPICS.gate[0]  # the JSON estimates' topic (the default also globs ROS 2 per-gate topics)
 EXTRA = "/sbc/diagnostics"  # a JSON topic read_log does not read
 FOREIGN = "/extra/foreign"  # a topic with a schema this module does not know
 SCHEMA = {
@@ -1204,7 +1205,7 @@ def test_ros2_logs(tmp_path):
                     cid = w._ros_channels[POSE]
                     w._mcap.add_message(cid, t + 2, b"\x00\x01\x00\x00\x05", t + 2, 0)
                 if k % 5 == 2:
-                    cid = w._ros_channels[GATE]
+                    cid = w._ros_channels[f"{GATE}/gate_{k % 3}"]  # the gate's own topic
                     w._mcap.add_message(cid, t + 3, b"", t + 3, 0)
         log, exc = both(path)
         assert exc is None and log.skipped
@@ -1297,18 +1298,18 @@ def test_ros2_kernels_match_the_decoder(tmp_path, monkeypatch, pose_type, odomet
             w.write_pose(t, [rng.uniform(-5, 5) for _ in range(3)], (0.1, 0.2, 0.3, 0.9), ros2_type=pose_type)
             w.write_gate_estimate(t, k % 3 + 10 * (k % 7 == 3), (3, 0, 1), (0, 0, 0.1, 1), "drone")
             w.write_command(t + 1, [rng.uniform(-1, 1) for _ in range(3)], "body", like=like)
-        # odd frames, for the fallback to word: not a gate frame, not a command frame
+        # odd frames, for the fallback to word: not a gate frame, not a command frame (on gate 1's own topic)
         t = T0 + 60 * DT
         pose = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
         w.write_ros2(
-            GATE,
+            f"{GATE}/gate_1",
             "geometry_msgs/msg/PoseStamped",
             {"header": {"stamp": {"sec": 1, "nanosec": 0}, "frame_id": "camera/gate_x"}, "pose": pose},
             t,
         )
     log, exc = both(path)
     assert exc is None, exc
-    assert len(log.cmd_time_ns) == 60 and log.skipped == {GATE: 1}
+    assert len(log.cmd_time_ns) == 60 and log.skipped == {f"{GATE}/gate_1": 1}
     assert set(log.gate_id.tolist()) == {0, 1, 2, 10, 11, 12} and log.gate_frame == "drone"
     assert np.isfinite(log.gate_translation_bound_m).all()  # from the metadata record
     roles = {role for _, role in calls}
