@@ -605,12 +605,9 @@ class LogWriter:
     ) -> None:
         """Write a perceived gate pose in ``frame`` ("drone" or "world") with its error bounds.
 
-        ``topic`` (default: the first of ``topics.gate`` that is no glob, ``/perception/gate``) holds
-        every gate's ``sbc.GateEstimate`` in JSON logs. ROS 2 logs keep the ecosystem's conventions:
-        each gate its own ``geometry_msgs/msg/PoseStamped`` topic ``<topic>/gate_<id>`` (the id is the
-        topic's), ``header.frame_id`` the frame the pose is expressed in, ``base_link`` (the drone's
-        FLU body frame, REP 105) or ``world`` (ENU); the bounds are not per message: write them
-        once with :meth:`write_gate_error_bounds`.
+        JSON: ``sbc.GateEstimate`` on ``topic`` (default: the first of ``topics.gate`` that is no glob).
+        ROS 2: a ``PoseStamped`` topic per gate, ``<topic>/gate_<id>``, in ``base_link`` (FLU body,
+        REP 105) or ``world``; the bounds once, by :meth:`write_gate_error_bounds`.
         """
         topic = topic or _gate_base(self.topics.gate)
         if frame not in ("world", "drone"):
@@ -646,12 +643,9 @@ class LogWriter:
     def write_gate_truth(self, time_ns: int, gate_ids, positions_m, quats_xyzw, *, topic: str | None = None) -> None:
         """Write the true poses of all gates: ids (g,), positions (g, 3) m, quaternions (g, 4), world frame.
 
-        JSON logs: one ``sbc.GateTruth`` on ``topic`` (default ``topics.truth``). ROS 2 logs: the gates
-        are fixed frames of the TF tree, one ``tf2_msgs/msg/TFMessage`` on ``topic`` (default the
-        ``.../tf_static`` of ``topics.tf_topics``, latched by its name as tf2's is; no QoS metadata, see
-        ``docs/log-format.md``)
-        with a transform ``world -> gate_<id>`` per gate (``child_frame_id`` names the gate). Write it
-        once: a later static transform of the same gate replaces the earlier (tf2's static cache).
+        JSON: one ``sbc.GateTruth`` on ``topic`` (default ``topics.truth``). ROS 2: one TFMessage on
+        ``topic`` (default the ``tf_static`` of ``topics.tf_topics``: latched) with ``world -> gate_<id>``
+        per gate; written once (a later static transform of a gate replaces the earlier, as in tf2).
         """
         ids = np.asarray(gate_ids, dtype=np.int64).reshape(-1)
         pos = np.asarray(positions_m, dtype=float).reshape(-1, 3)
