@@ -22,7 +22,7 @@ def test_standard_layouts_parse_and_encode_as_mcap_ros2_writer():
 
     for type_name, msgdef in ROS2_MSGDEFS.items():
         layout = flat_layout(type_name, msgdef)
-        if type_name == "geometry_msgs/msg/PoseArray":  # an array of messages: no fixed layout
+        if type_name in ("geometry_msgs/msg/PoseArray", "tf2_msgs/msg/TFMessage"):  # arrays: no fixed layout
             assert layout is None
         else:  # a header first, or the unstamped Twist and px4_msgs types
             assert layout and layout[0][0] in ("header.stamp.sec", "linear.x", "timestamp"), type_name
