@@ -1346,3 +1346,14 @@ def test_ros2_kernels_skip_other_layouts(tmp_path, monkeypatch):
     assert exc is None, exc
     np.testing.assert_array_equal(log.pose_position_m[:, 0], np.arange(20.0))
     assert "pose" not in calls and "command" in calls
+
+
+def test_two_channels_of_one_topic_are_listed_in_one_order(tmp_path):
+    """A hypothesis find: two channels of one topic and schema, the second's message first; inspect_log
+    listed them in the order the scan met their messages, so the fast path and the reference differed."""
+    pose = (
+        b'{"timestamp":{"sec":1700000000,"nsec":%d},"frame_id":"world","pose":{"position":{"x":0.0,"y":1.0,"z":2.0},'
+        b'"orientation":{"x":0.0,"y":0.0,"z":0.0,"w":1.0}}}'
+    )
+    messages = [(("dup", POSE), T0 + 20_000_000, pose % 20_000_000), (POSE, T0 + 40_000_000, pose % 40_000_000)]
+    same_scans(write_log(tmp_path / "log.mcap", messages, chunk_size=1 << 20, compression="zstd"), tmp_path)

@@ -236,7 +236,11 @@ def inspect_log(path: str | Path, *, fast: bool = True) -> dict:
             "start_time_ns": first,
             "end_time_ns": last,
         }
-        for info, count, first, last in per.values()
+        # by key (a single file's channel id), so that channels of one topic and schema keep one order
+        # whichever message the scan met first
+        for _, (info, count, first, last) in sorted(
+            per.items(), key=lambda kv: [(v is None, "" if v is None else v) for v in kv[0]]
+        )
     ]
     channels.sort(key=lambda c: (c["topic"], c["schema"]))
     starts = [c["start_time_ns"] for c in channels if c["start_time_ns"] is not None]
