@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import re
 from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -69,9 +68,9 @@ from .schemas import (
 from .tf_flight import apply_tf
 from .tf_messages import TfCollector, pose_frame_id
 from .topic_rows import TopicRows
-from .types import DEFAULT_TOPICS, ChannelInfo, FlightLog, LogTopics
+from .types import DEFAULT_TOPICS, SKIP_REASONS, ChannelInfo, FlightLog, LogTopics, skip_reason
 
-__all__ = ["MAX_GATE_ID", "read_log"]
+__all__ = ["MAX_GATE_ID", "SKIP_REASONS", "read_log", "skip_reason"]
 
 #: gate ids are whole numbers 0..MAX_GATE_ID; a message with another is skipped and counted
 #: (the replay keeps a column per distinct gate id, so that also bounds the gates of a log)
@@ -87,28 +86,6 @@ _DEFAULT_GATE_GLOBS = tuple(p for p in DEFAULT_TOPICS.gate if "*" in p)
 _SAME_TIME_ROLES = ("gate", "truth")
 _MALFORMED = (ValueError, KeyError, TypeError, AttributeError, OverflowError)
 _QUATERNION = {"pose": slice(3, 7), "gate": slice(4, 8), "truth": slice(4, 8)}  # the (x, y, z, w) of a row
-
-#: why a message is skipped, as ``FlightLog.skipped_reasons`` counts it
-SKIP_REASONS = ("malformed", "non-finite", "zero quaternion", "unknown frame", "bad gate id")
-_FRAME_PROBLEM = re.compile(r"frame(_id)? '[^']*' is (not|neither)\b|unknown frame")
-
-
-def skip_reason(why: str) -> str:
-    """The :data:`SKIP_REASONS` entry of a skipped message's explanation ``why``.
-
-    A frame the role does not read (``frame_id 'x' is not ...``, ``command frame 'x' is
-    neither ...``, ``unknown frame``) is ``"unknown frame"``; any other decode or field problem
-    (a missing ``frame_id`` field included) is ``"malformed"``.
-    """
-    if why.startswith("non-finite"):
-        return "non-finite"
-    if why.startswith(("zero quaternion", "zero-length quaternion")):
-        return "zero quaternion"
-    if why.startswith("gate id "):
-        return "bad gate id"
-    if _FRAME_PROBLEM.search(why):
-        return "unknown frame"
-    return "malformed"
 
 
 def _unusable(role: str, rows: np.ndarray) -> dict[int, str]:

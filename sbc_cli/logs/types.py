@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +20,8 @@ __all__ = [
     "LogTopics",
     "LogWarning",
     "OutputTopics",
+    "SKIP_REASONS",
+    "skip_reason",
 ]
 
 
@@ -130,7 +133,7 @@ class FlightLog:
     skipped : dict, topic -> messages skipped (non-finite values, zero quaternions, unknown
         frames or undecodable)
     skipped_reasons : dict, topic -> {reason: messages skipped}, reasons from
-        ``reader.SKIP_REASONS`` (``"malformed"``, ``"non-finite"``, ``"zero quaternion"``,
+        ``SKIP_REASONS`` (``"malformed"``, ``"non-finite"``, ``"zero quaternion"``,
         ``"unknown frame"``); the counts of a topic add up to ``skipped[topic]``
     metadata : dict, MCAP metadata records, name -> {key: value}
     warnings : tuple of str, what was not read and why
@@ -192,3 +195,26 @@ class FlightLog:
     def start_time_ns(self) -> int:
         """Earliest pose or command time."""
         return int(min(self.pose_time_ns[:1].tolist() + self.cmd_time_ns[:1].tolist()))
+
+
+#: why a message is skipped, as ``FlightLog.skipped_reasons`` counts it
+SKIP_REASONS = ("malformed", "non-finite", "zero quaternion", "unknown frame", "bad gate id")
+_FRAME_PROBLEM = re.compile(r"frame(_id)? '[^']*' is (not|neither)\b|unknown frame")
+
+
+def skip_reason(why: str) -> str:
+    """The :data:`SKIP_REASONS` entry of a skipped message's explanation ``why``.
+
+    A frame the role does not read (``frame_id 'x' is not ...``, ``command frame 'x' is
+    neither ...``, ``unknown frame``) is ``"unknown frame"``; any other decode or field problem
+    (a missing ``frame_id`` field included) is ``"malformed"``.
+    """
+    if why.startswith("non-finite"):
+        return "non-finite"
+    if why.startswith(("zero quaternion", "zero-length quaternion")):
+        return "zero quaternion"
+    if why.startswith("gate id "):
+        return "bad gate id"
+    if _FRAME_PROBLEM.search(why):
+        return "unknown frame"
+    return "malformed"

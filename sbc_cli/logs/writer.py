@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +24,16 @@ from ..errors import InputError, LogError
 from ._ros2compat import cdr_encoder, library_identifier
 from .copy import LogCopier
 from .mcap_writer import McapWriter, payload_block
+from .payloads import column as _column
+from .payloads import gate_base as _gate_base
+from .payloads import leaf_numbers as _leaf_numbers
+from .payloads import odometry as _odometry
+from .payloads import quat as _quat
+from .payloads import ros_stamp as _ros_stamp
+from .payloads import rows as _rows
+from .payloads import stamp as _stamp
+from .payloads import stamps as _stamps
+from .payloads import vec as _vec
 from .render import (
     CMD_JSON,
     DIAG_CDR_TEMPLATE,
@@ -73,92 +83,6 @@ ARROWS_TYPE = "visualization_msgs/msg/MarkerArray"
 _NS = 1_000_000_000
 # sbc's frame names -> the REP 103/105 frames its ROS 2 messages are expressed in
 _ROS_FRAMES = {"world": ROS_WORLD_FRAME, "body": ROS_BODY_FRAME, "drone": ROS_BODY_FRAME}
-
-
-def _gate_base(gate) -> str:
-    """The topic gate estimates are written on: the first of ``LogTopics.gate`` that is no glob."""
-    for topic in (gate,) if isinstance(gate, str) else tuple(gate or ()):
-        if "*" not in topic and "?" not in topic:
-            return topic
-    raise InputError(f"gate topics {gate!r} name no topic to write (only globs)", parameter="topics")
-
-
-def _stamp(time_ns: int) -> dict:
-    time_ns = int(time_ns)
-    if time_ns < 0:
-        raise LogError(f"negative timestamp {time_ns} ns")
-    return {"sec": time_ns // _NS, "nsec": time_ns % _NS}
-
-
-def _ros_stamp(time_ns: int) -> dict:
-    stamp = _stamp(time_ns)
-    return {"sec": stamp["sec"], "nanosec": stamp["nsec"]}
-
-
-def _vec(v) -> dict:
-    x, y, z = (float(c) for c in np.asarray(v, dtype=float).reshape(3))
-    return {"x": x, "y": y, "z": z}
-
-
-def _quat(q) -> dict:
-    x, y, z, w = (float(c) for c in np.asarray(q, dtype=float).reshape(4))
-    return {"x": x, "y": y, "z": z, "w": w}
-
-
-def _odometry(time_ns: int, frame: str, child: str, pose: dict, velocity) -> dict:
-    return {
-        "header": {"stamp": _ros_stamp(time_ns), "frame_id": frame},
-        "child_frame_id": child,
-        "pose": {"pose": pose, "covariance": [0.0] * 36},
-        "twist": {"twist": {"linear": _vec(velocity), "angular": _vec((0, 0, 0))}, "covariance": [0.0] * 36},
-    }
-
-
-def _leaf_numbers(obj) -> Iterator[float]:
-    if isinstance(obj, Mapping):
-        for v in obj.values():
-            yield from _leaf_numbers(v)
-    elif isinstance(obj, (list, tuple)):
-        for v in obj:
-            yield from _leaf_numbers(v)
-    elif isinstance(obj, (float, np.floating)):
-        yield float(obj)
-
-
-def _stamps(times_ns) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(times, seconds, nanoseconds) (k,) int64 of ``times_ns`` (k,) integer nanoseconds."""
-    t = np.asarray(times_ns).reshape(-1)
-    if not (t.dtype.kind == "i" and t.dtype.itemsize <= 8):
-        times = [int(v) for v in t.tolist()]
-        for v in times:
-            if v < 0:
-                raise LogError(f"negative timestamp {v} ns")
-            if v >= 1 << 63:
-                raise LogError(f"timestamp {v} ns is out of range")
-        t = np.asarray(times, dtype=np.int64)
-    t = t.astype(np.int64, copy=False)
-    if len(t) and t.min() < 0:
-        raise LogError(f"negative timestamp {int(t[t < 0][0])} ns")
-    return t, t // _NS, t % _NS
-
-
-def _rows(values, k: int, width: int, what: str) -> np.ndarray:
-    a = np.asarray(values, dtype=float)
-    if a.shape != (k, width):
-        a = a.reshape(-1, width) if a.size == k * width else None
-        if a is None:
-            raise InputError(f"{what} must have shape ({k}, {width})")
-    return a
-
-
-def _column(values, k: int, what: str, dtype=float) -> list:
-    a = np.asarray(values, dtype=dtype)
-    if a.ndim == 0:
-        return [a.item()] * k
-    a = a.reshape(-1)
-    if len(a) != k:
-        raise InputError(f"{what} has {len(a)} values for {k} messages")
-    return a.tolist()
 
 
 class LogWriter:
