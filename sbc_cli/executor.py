@@ -23,6 +23,8 @@ from .errors import InputError
 
 __all__ = ["STOP_WAIT_S", "run_tasks"]
 
+#: how long a stopping parent waits for a killed worker to be reaped (a loaded machine took over 1 s)
+KILL_WAIT_S = 10.0
 #: how long a stopping parent waits for its workers to exit before it kills them
 STOP_WAIT_S = 0.5
 
@@ -68,7 +70,9 @@ def _stop_pool(pool) -> None:
     for proc in processes:
         if proc.is_alive():
             proc.kill()
-            proc.join(1.0)
+    for proc in processes:
+        # SIGKILL cannot be caught: the wait is for the kernel to reap it, long only on a loaded machine
+        proc.join(KILL_WAIT_S)
 
 
 def run_tasks(
