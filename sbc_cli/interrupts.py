@@ -17,7 +17,7 @@ import os
 import signal
 import threading
 
-__all__ = ["Interrupted", "install", "check", "requested", "resend_later", "call_in_child", "EXIT_CODES"]
+__all__ = ["Interrupted", "install", "check", "requested", "deferred", "resend_later", "call_in_child", "EXIT_CODES"]
 
 #: exit code of a command stopped by each signal (128 + its number, as shells report it)
 EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}
@@ -27,6 +27,8 @@ _signal_received: int | None = None
 _installed = False
 #: how many times Interrupted was raised: a re-sent signal is dropped if one was raised meanwhile
 _raised = 0
+#: > 0 inside :func:`deferred`: the handler records the signal and :func:`check` raises it later
+_deferred = 0
 
 
 class Interrupted(KeyboardInterrupt):
@@ -58,6 +60,8 @@ def _raise(signum: int):
 def _handler(signum, frame):
     global _signal_received
     _signal_received = signum
+    if _deferred:
+        return  # raised by the check() after the deferred block
     if _importing(frame):
         # libraries guard optional imports with ``except BaseException`` (trimesh does): raised
         # inside an import, the interrupt would be swallowed, so it is sent again once it is over
@@ -98,6 +102,26 @@ def install() -> None:
 def requested() -> bool:
     """True once SIGINT or SIGTERM arrived (for worker threads, which cannot receive them)."""
     return _signal_received is not None
+
+
+class deferred:
+    """A block in which a signal is only recorded, for code that waits on locks (thread pools, futures).
+
+    An exception raised by the handler inside ``threading.Condition.wait`` or a ``with lock:``
+    can leave the lock held by the main thread, and a worker that then needs it never finishes:
+    the stop becomes a hang. Inside the block the waiting code polls :func:`requested`; the
+    :func:`check` after it raises. Nestable; main thread only (handlers run there).
+    """
+
+    def __enter__(self):
+        global _deferred
+        _deferred += 1
+        return self
+
+    def __exit__(self, *exc):
+        global _deferred
+        _deferred -= 1
+        return False
 
 
 def check() -> None:

@@ -50,6 +50,39 @@ def test_a_dropped_interrupt_is_raised_again_by_check(handlers):
     assert e.value.signum == signal.SIGTERM
 
 
+def test_a_signal_in_a_deferred_block_is_recorded_and_raised_by_the_check_after_it(handlers):
+    """Inside ``deferred`` (code waiting on a thread pool's locks) nothing is raised asynchronously."""
+    with interrupts.deferred():
+        os.kill(os.getpid(), signal.SIGTERM)
+        for _ in range(10**6):  # bytecodes on which the handler would otherwise raise
+            pass
+        assert interrupts.requested()
+    with pytest.raises(interrupts.Interrupted) as e:
+        interrupts.check()
+    assert e.value.signum == signal.SIGTERM
+
+
+def test_the_threaded_distance_kernels_stop_at_a_signal_and_raise_it_after_their_spans(handlers):
+    """_run_threaded: a signal while it waits drops the spans not started and raises after the running ones."""
+    import threading
+    import time
+
+    from sbc_cli.geometry._distance_kernels import _run_threaded
+
+    ran, lock = [], threading.Lock()
+
+    def run(a, b):
+        if a == 0:
+            os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)
+        with lock:
+            ran.append(a)
+
+    with pytest.raises(interrupts.Interrupted):
+        _run_threaded(run, list(range(0, 41)))
+    assert 1 <= len(ran) < 40 and not [t for t in threading.enumerate() if t.name.startswith("sbc-distance")]
+
+
 def test_check_is_silent_without_a_signal(handlers):
     interrupts.check()
     assert not interrupts.requested()

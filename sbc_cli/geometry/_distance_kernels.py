@@ -45,16 +45,25 @@ def _run_threaded(run, cuts) -> None:
         for a, b in spans:
             run(a, b)
         return
-    from concurrent.futures import ThreadPoolExecutor
+    from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 
-    # a pool per call: no thread outlives the call (a forked child must find one thread); on an
-    # interrupt (raised here, in the main thread) the spans not started are dropped
-    pool = ThreadPoolExecutor(max_workers=min(_threads(), len(spans)), thread_name_prefix="sbc-distance")
-    try:
-        for fut in [pool.submit(run, a, b) for a, b in spans]:
-            fut.result()
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    from .. import interrupts
+
+    # a pool per call: no thread outlives the call (a forked child must find one thread). A signal
+    # is only recorded while the main thread waits on the pool's locks (raised inside them it can
+    # leave one held and hang the stop); on one the spans not started are dropped, and it is
+    # raised once the running spans are done
+    with interrupts.deferred():
+        pool = ThreadPoolExecutor(max_workers=min(_threads(), len(spans)), thread_name_prefix="sbc-distance")
+        try:
+            pending = {pool.submit(run, a, b) for a, b in spans}
+            while pending and not interrupts.requested():
+                done, pending = wait(pending, timeout=0.05, return_when=FIRST_EXCEPTION)
+                for fut in done:
+                    fut.result()
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+    interrupts.check()
 
 
 @njit(cache=True, inline="always")
