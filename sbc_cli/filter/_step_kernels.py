@@ -640,6 +640,21 @@ def _world_samples(rot, value, g, collision, in_map):
 
 
 @_jit
+def _stepped(buf, consts, out, rot, value, g, collision, in_map):
+    """The map samples in the world frame, then ``step_from_samples``, packed into ``out`` (4 + 5 G,):
+    u (3), margin, d (G), grad (3 G), h (G); with the status and code."""
+    G = value.shape[0]
+    d, grad, coll = _world_samples(rot, value, g, collision, in_map)
+    # the arguments' types those of step's other path, so that both share one compiled kernel
+    u, st, margin, h, code = step_from_samples(d, grad, coll, buf[3:6].copy(), consts)
+    out[0], out[1], out[2], out[3] = u[0], u[1], u[2], margin
+    out[4 : 4 + G] = d
+    out[4 + G : 4 + 4 * G] = grad.reshape(3 * G)
+    out[4 + 4 * G :] = h
+    return out, st, code
+
+
+@_jit
 def step_on_map(buf, consts, dflat, gflat):
     """``SafetyFilter._filter`` of one state on a ``DistanceMap`` (``_sample`` included).
 
@@ -670,14 +685,7 @@ def step_on_map(buf, consts, dflat, gflat):
     value, g, collision, in_map = sample_map(
         p, consts[9:12], consts[12:15], shape, consts[15:18], dflat, gflat, consts[22] != 0, consts[18]
     )
-    d, grad, coll = _world_samples(rot, value, g, collision, in_map)
-    # the arguments' types those of step's other path, so that both share one compiled kernel
-    u, st, margin, h, code = step_from_samples(d, grad, coll, buf[3:6].copy(), consts)
-    out[0], out[1], out[2], out[3] = u[0], u[1], u[2], margin
-    out[4 : 4 + G] = d
-    out[4 + G : 4 + 4 * G] = grad.reshape(3 * G)
-    out[4 + 4 * G :] = h
-    return out, st, code
+    return _stepped(buf, consts, out, rot, value, g, collision, in_map)
 
 
 @_jit
@@ -737,10 +745,4 @@ def step_on_maps(buf, consts, table, dflat, gflat, which):
                 value[j], collision[j], in_map[j] = v[i], c[i], im[i]
                 g[j, 0], g[j, 1], g[j, 2] = gg[i, 0], gg[i, 1], gg[i, 2]
                 i += 1
-    d, grad, coll = _world_samples(rot, value, g, collision, in_map)
-    u, st, margin, h, code = step_from_samples(d, grad, coll, buf[3:6].copy(), consts)
-    out[0], out[1], out[2], out[3] = u[0], u[1], u[2], margin
-    out[4 : 4 + G] = d
-    out[4 + G : 4 + 4 * G] = grad.reshape(3 * G)
-    out[4 + 4 * G :] = h
-    return out, st, code
+    return _stepped(buf, consts, out, rot, value, g, collision, in_map)
